@@ -26,7 +26,7 @@ bottom one). Levers, measured on a 503-vertex towel (``scripts/bench_sim_fold.py
   part of the cloth (found by point-in-triangle tests against the rest of the mesh, seen
   from above) is lifted to the surface beneath it plus the cloth's thickness, with
   ``p.resetMeshData`` (pybullet 3.2.7 has it, undocumented, for deformables), and pinned
-  there by soft-body anchors to an invisible static body (a :class:`LayerSupport`), so that
+  there by soft-body anchors to the world (a :class:`LayerSupport`), so that
   gravity does not pull it back through the bottom layer. The renderer then draws the real
   mesh: RGB, depth and segmentation all see the top layer at its thickness, and the depth
   noise model is applied to it like to anything else. No sensor-side trick is involved.
@@ -198,7 +198,9 @@ def surface_below(vertices: Points3, triangles: npt.NDArray[np.integer], query: 
 class LayerSupport:
     """Anchors that pin a top layer's vertices at their stacked height (see module docs).
 
-    ``vertices``: (K,) the pinned vertex indices; ``lift_m``: (K,) how far each was lifted.
+    ``vertices``: (K,) the pinned vertex indices; ``lift_m``: (K,) how far each was lifted;
+    ``body``: what the anchors hold on to, -1 for the world (a stacked layer's pins) or the
+    invisible body a set-up hinge turns.
     """
 
     world: SimWorld
@@ -239,9 +241,16 @@ def _invisible_static_body(world: SimWorld, position: npt.ArrayLike) -> int:
 
 
 def stack_layer(world: SimWorld, garment: SimGarment, top: Indices, thickness_m: float,
-                *, settle_steps: int = 24, hold: LayerSupport | None = None) -> LayerSupport:
+                *, settle_steps: int = 24, hold: LayerSupport | None = None,
+                pin: Indices | None = None, to_world: bool = True) -> LayerSupport:
     """Lift the ``top`` layer's vertices onto the cloth beneath them plus ``thickness_m`` and
     pin them there; returns the pins. Vertices over the bare table keep their height.
+    ``pin``: the vertices to pin (all of ``top`` by default); the others are lifted and left
+    free, such as those along the crease. ``to_world``: pin to the world, else to an invisible
+    static body. PyBullet anchors misbehave when one cloth holds anchors to several bodies:
+    pins to two static bodies (two folds) drifted the bottom layer up by 2–8 cm, and world pins
+    flung the layer apart when a gripper's anchors on the same cloth were removed. So set-up
+    folds pin to the world and a fold by the arms, whose grippers hold the cloth, to a body.
 
     Steps the world ``settle_steps`` times so the renderer's copy of the mesh (updated by a
     physics step, not by ``resetMeshData``) shows the lifted layer. ``hold``: anchors that
@@ -259,11 +268,13 @@ def stack_layer(world: SimWorld, garment: SimGarment, top: Indices, thickness_m:
     if hold is not None:
         hold.release()
     p.resetMeshData(garment.body, vertices=lifted.tolist(), physicsClientId=cid)
-    body = _invisible_static_body(world, lifted[top].mean(axis=0))
+    pinned = top if pin is None else np.asarray(pin, dtype=np.int64)
+    body = -1 if to_world else _invisible_static_body(world, lifted[pinned].mean(axis=0))
     anchors = [int(p.createSoftBodyAnchor(garment.body, int(v), body, -1, physicsClientId=cid))
-               for v in top]
+               for v in pinned]
     world.step(settle_steps)
-    return LayerSupport(world, garment.body, body, anchors, top, lift)
+    return LayerSupport(world, garment.body, body, anchors, pinned,
+                        lift[np.isin(top, pinned)])
 
 
 def hinge_fold(world: SimWorld, garment: SimGarment, moving: Indices,
@@ -446,7 +457,8 @@ def fold_with_arms(
     executions += execute_together(world, cell.arms, folds, time_scale=time_scale).values()
     # Stack (and pin) the top layer while the grippers still hold it: released first, the
     # crease acts as a spring and throws the grasped edge back by ~6 cm.
-    support = stack_layer(world, garment, top, thickness) if stack_layers else None
+    support = (stack_layer(world, garment, top, thickness, to_world=False)
+               if stack_layers else None)
     for n in names:
         cell.arms[n].open_gripper()
     up = {n: planner.cartesian(n, [tool(paths[n][-1] + [0, 0, APPROACH_HEIGHT_M])])
@@ -518,31 +530,35 @@ def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer
                   rng: np.random.Generator, folds: int, tries: int = 50
                   ) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]]:
     """Random fold axes (point (2,), direction (2,), moving vertices) over the flat garment
-    ``xy`` (V, 2): across its long dimension, from opposite ends for two folds, tilted by up
-    to 20°, each cutting off 12–30 % of its length. Accepted when each top layer (the moving
-    part mirrored) lands on the rest of the garment and the top layers do not overlap."""
+    ``xy`` (V, 2): across its long dimension (its short one if that fails), from opposite ends
+    for two folds, tilted by up to 20°, each cutting off 12–30 % of its length. Accepted when
+    each top layer (the moving part mirrored) lands on the rest of the garment and the top
+    layers do not overlap."""
     centre = xy.mean(axis=0)
     _, _, vt = np.linalg.svd(xy - centre, full_matrices=False)
-    long = vt[0]
-    extent = (xy - centre) @ long
-    lo_m, hi_m = float(extent.min()), float(extent.max())
-    length = hi_m - lo_m
     cell = 0.005
     origin = xy.min(axis=0) - 0.5
     shape = (int(np.ptp(xy[:, 1]) / cell) + 200 + 2, int(np.ptp(xy[:, 0]) / cell) + 200 + 2)
     first_end = int(rng.integers(2))
-    for _ in range(tries):
+    for attempt in range(tries):
+        # Across the long dimension first; the second half of the tries go across the short
+        # one, for garments whose long ends do not fold onto themselves (a long-sleeved
+        # shirt's sleeves point down and away, so a sleeve's end mirrors off the garment).
+        across = vt[0] if attempt < tries // 2 else vt[1]
+        extent = (xy - centre) @ across
+        lo_m, hi_m = float(extent.min()), float(extent.max())
+        length = hi_m - lo_m
         chosen: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]] = []
         coverage: list[Mask] = []
         for k in range(folds):
-            end = (first_end + k) % 2  # 0: the -long end, 1: the +long end
+            end = (first_end + k) % 2  # 0: the -across end, 1: the +across end
             frac = float(rng.uniform(0.12, 0.30 if folds == 1 else 0.22))
             tilt = math.radians(float(rng.uniform(-20.0, 20.0)))
-            normal = long if end == 0 else -long  # from that end, inwards
+            normal = across if end == 0 else -across  # from that end, inwards
             c, s = math.cos(tilt), math.sin(tilt)
             normal = np.array([c * normal[0] - s * normal[1], s * normal[0] + c * normal[1]])
             start = lo_m if end == 0 else hi_m
-            point = centre + long * (start + (frac * length if end == 0 else -frac * length))
+            point = centre + across * (start + (frac * length if end == 0 else -frac * length))
             direction = np.array([-normal[1], normal[0]])
             dist = (xy - point) @ normal  # negative on the cut-off side
             moving = np.flatnonzero(dist < 0).astype(np.int64)
@@ -562,15 +578,23 @@ def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer
     raise InvalidInput("no pair of non-overlapping folds fits this garment")
 
 
+def _mean_edge_m(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer]) -> float:
+    """The mean edge length (m) of a mesh over (V, 2) points ``xy``."""
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    return float(np.linalg.norm(xy[edges[:, 0]] - xy[edges[:, 1]], axis=1).mean())
+
+
 def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
-                   rng: np.random.Generator, folds: int = 1) -> FoldedTruth:
+                   rng: np.random.Generator, folds: int | None = None) -> FoldedTruth:
     """The ``folded`` scenario: a garment spread on the table, then folded ``folds`` (1 or 2)
     times over random axes whose top layers do not overlap (thesis §5.1, Fig. 5.1c).
 
-    Folds by the set-up hinge (:func:`hinge_fold`), then stacks each top layer at the cloth's
-    thickness (:func:`stack_layer`). Returns the axes and top layers as ground truth.
+    ``folds=None`` draws one or two folds, and folds once where no two fit (some long-sleeved
+    shirts); an explicit count that does not fit raises ``InvalidInput``. Folds by the set-up
+    hinge (:func:`hinge_fold`), then stacks each top layer at the cloth's thickness
+    (:func:`stack_layer`). Returns the axes and top layers as ground truth.
     """
-    if folds not in (1, 2):
+    if folds not in (None, 1, 2):
         raise InvalidInput("the folded scenario folds once or twice")
     world = workspace.world
     garment = workspace._spawn(category, rng, warp_m=0.01)
@@ -578,9 +602,18 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
     thickness = CLOTH_THICKNESS_M[category]
     verts = garment.vertices(world)
     xy = verts[:, :2]
-    plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
+    if folds is None:
+        try:
+            plan = _sample_folds(xy, garment.mesh.triangles, rng, 1 + int(rng.integers(2)))
+        except InvalidInput:
+            plan = _sample_folds(xy, garment.mesh.triangles, rng, 1)
+    else:
+        plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
     truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness)
     z0 = float(np.median(verts[:, 2]))
+    # The crease is left free, one mesh edge either side: pinned (zero-mass) vertices next to
+    # the crease's compressed springs made a second fold explode (T-shirts, 3 seeds of 3).
+    band = _mean_edge_m(xy, garment.mesh.triangles)
     for point2, dir2, moving in plan:
         axis_point = np.array([point2[0], point2[1], z0])
         axis_dir = np.array([dir2[0], dir2[1], 0.0])
@@ -588,8 +621,10 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
                                 axis_point, axis_dir)
         truth.axes.append((np.array([a[0], a[1], z0]), np.array([b[0], b[1], z0])))
         hinge = _hinge_dir(xy[moving], axis_point, axis_dir)
-        hold = hinge_fold(world, garment, moving, axis_point, hinge, lift_m=thickness)
-        truth.supports.append(stack_layer(world, garment, moving, thickness, hold=hold))
+        hold = hinge_fold(world, garment, moving, axis_point, hinge, lift_m=thickness,
+                          free_band_m=band)
+        truth.supports.append(stack_layer(world, garment, moving, thickness, hold=hold,
+                                          pin=hold.vertices.copy()))
         truth.top_layers.append(moving)
     world.step(workspace.settle_steps // 4)
     return truth

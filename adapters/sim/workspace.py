@@ -102,8 +102,7 @@ class SimWorkspace(Workspace):
         elif scenario is Scenario.FOLDED:
             from adapters.sim.folding import lay_out_folded
 
-            # One fold for now: a second one pushed the bottom layer up by ~1.5 cm in places.
-            self.folded = lay_out_folded(self, _one(categories, rng), rng, folds=1)
+            self.folded = lay_out_folded(self, _one(categories, rng), rng)
             # The layers' pins hold the top layer at the cloth's thickness; a grasp (the
             # unfolding) must be free to lift it.
             self.world.grasp_hooks.append(self.folded.release)

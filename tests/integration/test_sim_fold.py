@@ -73,6 +73,27 @@ def test_two_folds_give_non_overlapping_top_layers_inside_the_garment(sim):
     assert all(m.sum() > 500 for m in masks)
     assert not (masks[0] & masks[1]).any()
     assert all(not (m & ~mask).any() for m in masks)
+    # Both layers stand on the bottom one at the cloth's thickness, and the bottom stays flat.
+    verts = garment.vertices(sim.world)
+    for top in truth.top_layers:
+        below = folding.surface_below(verts, garment.mesh.triangles, top, top)
+        over = ~np.isnan(below)
+        assert np.mean(verts[top[over], 2] - below[over] >= 0.002) >= 0.8
+    bottom = np.setdiff1d(np.arange(len(verts)), np.concatenate(truth.top_layers))
+    assert np.mean(verts[bottom, 2] < 0.006) > 0.9
+
+
+def test_a_folded_scene_folds_once_or_twice_and_keeps_every_layer_in_one_piece(sim):
+    counts = set()
+    for seed in (1, 2, 3, 4):
+        sim.workspace.prepare(Scenario.FOLDED, ["shorts"], seed)
+        truth = sim.workspace.folded
+        assert truth is not None
+        counts.add(len(truth.top_layers))
+        verts = sim.workspace.garments[0].vertices(sim.world)
+        assert np.all(np.isfinite(verts))
+        assert np.abs(verts).max() < 1.0
+    assert counts == {1, 2}
 
 
 def test_a_scripted_gfold_folds_a_towel_in_half(sim):
