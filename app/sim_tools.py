@@ -107,7 +107,8 @@ def _hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float) -> Pa
     meta.update(scenario=Scenario.HANGING.value, seed=seed,
                 category=cell.truth.category().value, landmarks=_landmarks_px(cell, frame),
                 grasped={"arm": arm, "world": [float(v) for v in point],
-                         "px": list(project(frame, point))},
+                         "px": list(project(frame, point)),
+                         "lowest_point": cell.truth.held_by_lowest_point()},
                 views=_wrist_views(cell, arm, stem, step_deg))
     return _write_json(stem, meta)
 

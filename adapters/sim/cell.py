@@ -36,8 +36,9 @@ ARM_BASE_CLEARANCE_M = 0.12
 WRIST_JOINT = 6  # the Panda's last joint
 WRIST_FORCE_NM = 12.0
 WRIST_SETTLE_STEPS = 60  # a quarter of a second for the hanging garment to stop swinging
-HANGING_CAMERA_DISTANCE_M = 1.3
-HANGING_CAMERA_HEIGHT_M = 0.55
+# It sees from 6 cm to 1.24 m above the table at the hanging point (half-height 0.59 m).
+HANGING_CAMERA_DISTANCE_M = 1.4
+HANGING_CAMERA_HEIGHT_M = 0.65
 # The wrist cameras sit on the hand, 8 cm behind the fingertips' plane and 6 cm off the
 # tool axis, looking along it (as CloPeMa's Xtions were fixed to the grippers, thesis §4.1).
 WRIST_OFFSET = np.array([[1, 0, 0, 0.06], [0, 1, 0, 0.0], [0, 0, 1, -0.02], [0, 0, 0, 1.0]])

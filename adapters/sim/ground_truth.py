@@ -75,6 +75,10 @@ class SimGroundTruth:
         arm, vertex = self.workspace.grasped
         return arm, self.workspace.garments[0].vertices(self.world)[vertex]
 
+    def held_by_lowest_point(self) -> bool:
+        """Whether a hanging garment is held by its lowest point (else by a random one)."""
+        return self.workspace.hung_by_lowest
+
 
 def project(frame: RgbdFrame, xyz: npt.ArrayLike) -> tuple[float, float]:
     """The pixel (x, y) at which world point ``xyz`` (metres) appears in ``frame``."""

@@ -39,10 +39,12 @@ if TYPE_CHECKING:
 
 SETTLE_STEPS = 240
 TABLE_MARGIN_M = 0.03
-HANG_HEIGHT_M = 0.90  # the tool height a garment hangs from: what both arms reach, pointing down
+HANG_HEIGHT_M = 1.15
+"""The tool height a garment hangs from: as high as both arms reach over the hanging point
+(with the tool pointing anywhere), so that a shirt held by a sleeve's end clears the table."""
 HANG_POINT = (0.0, -0.15)  # where, above the table, garments hang for classification
 MAX_GRASP_TRIES = 40
-LIFT_STEPS = 600
+LIFT_SPEED_M_S = 0.4  # faster, the cloth lags the gripper and explodes
 UNSTABLE_M = 3.0  # a cloth vertex this far from the table centre means the cloth exploded
 
 
@@ -68,6 +70,7 @@ class SimWorkspace(Workspace):
         self.scenario: Scenario | None = None
         self.folded: FoldedTruth | None = None
         self.grasped: tuple[str, int] | None = None  # (arm, vertex) of a hanging garment
+        self.hung_by_lowest = False  # whether it hangs by its lowest point
 
     def reset(self) -> None:
         """Remove every garment and bring both arms home with open grippers."""
@@ -80,6 +83,7 @@ class SimWorkspace(Workspace):
         self.world.remove_cloths()
         self.garments.clear()
         self.grasped = None
+        self.hung_by_lowest = False
         cid = self.world.cid
         for body in self.world.arms.values():
             for j, q in zip(PANDA_ARM_JOINTS, PANDA_HOME, strict=True):
@@ -125,26 +129,57 @@ class SimWorkspace(Workspace):
         return garment
 
     def _hanging(self, category: GarmentCategory, rng: np.random.Generator) -> None:
-        """A garment held by one gripper at a random point, hanging under gravity in front
-        of the hanging camera.
+        """The ``hanging`` scenario: held at a random point or, half the time, at its lowest."""
+        self.hang(category, rng, by_lowest=bool(rng.integers(2)))
 
-        The simulator places the gripper directly: this is scene set-up, not motion the
-        pipeline plans (on a real cell an operator hands the garment over). Holding it by its
-        lowest point instead (the CloPeMa pipeline's regrasp, thesis §4.3) is still to come:
-        handing a hanging cloth from one simulated gripper to the other made it explode.
+    def hang(self, category: GarmentCategory, rng: np.random.Generator, *,
+             by_lowest: bool) -> None:
+        """A garment held by one gripper, hanging under gravity in front of the hanging
+        camera: at a random point, or ``by_lowest`` point.
+
+        The lowest point is that of the garment hanging from a random point, as in the
+        CloPeMa pipeline, which regrasps the lowest point to make the hanging shape repeatable
+        (thesis §4.3). The simulator places the gripper directly: this is scene set-up, not
+        motion the pipeline plans. Handing a hanging cloth from one simulated gripper to the
+        other made it explode, so the garment is hung once by a random point to find its
+        lowest vertex, then laid out again, identical, and hung by that vertex.
         """
+        self.reset()
+        self.scenario = Scenario.HANGING
+        state = rng.bit_generator.state
+        arm_name, vertex = self._hang(category, rng, None)
+        self.hung_by_lowest = False
+        if by_lowest:
+            self.world.step(self.settle_steps // 2)  # done swinging
+            # The lowest few, lowest first: the very lowest may lie where no gripper reaches
+            # it on the table.
+            lowest = np.argsort(self.garments[0].vertices(self.world)[:, 2])[:5]
+            self.reset()
+            again = np.random.default_rng()
+            again.bit_generator.state = state  # the same draws give the same garment
+            arm_name, vertex = self._hang(category, again, [int(v) for v in lowest])
+            self.hung_by_lowest = True
+        self.grasped = (arm_name, vertex)
+        self.world.step(self.settle_steps)
+
+    def _hang(self, category: GarmentCategory, rng: np.random.Generator,
+              candidates: Sequence[int] | None) -> tuple[str, int]:
+        """Spawn a garment flat, grip it at the first of ``candidates`` (vertices) that a
+        gripper reaches (random vertices when None) and carry it to the hanging point;
+        returns (arm, vertex)."""
         garment = self._spawn(category, rng, warp_m=0.0)
         self.world.step(self.settle_steps // 2)
         verts = garment.vertices(self.world)
-        for vertex in map(int, rng.permutation(len(verts))[:MAX_GRASP_TRIES]):
-            arm_name = "right" if verts[vertex, 0] >= 0 else "left"
-            if self._grip(arm_name, verts[vertex]):
+        order = rng.permutation(len(verts))[:MAX_GRASP_TRIES]
+        for v in map(int, order if candidates is None else candidates):
+            arm_name = "right" if verts[v, 0] >= 0 else "left"
+            if self._grip(arm_name, verts[v]):
                 break
         else:
-            raise InvalidInput("the simulated grippers reach no point of the garment")
-        self._lift(arm_name, verts[vertex])
-        self.grasped = (arm_name, vertex)
-        self.world.step(self.settle_steps)
+            raise InvalidInput("the simulated grippers reach no point of the garment "
+                               "they should hold")
+        self._lift(arm_name, verts[v])
+        return arm_name, v
 
     def _grip(self, arm_name: str, point: npt.NDArray[np.float64]) -> bool:
         """Put ``arm_name``'s fingertips 1 cm above ``point`` on the table and close; whether
@@ -159,7 +194,8 @@ class SimWorkspace(Workspace):
         the cloth follows instead of exploding."""
         target = np.array([HANG_POINT[0], HANG_POINT[1], HANG_HEIGHT_M])
         begin = np.array([start[0], start[1], max(float(start[2]), 0.01)])
-        steps = LIFT_STEPS
+        dt = self.world.config.time_step_s
+        steps = max(1, math.ceil(float(np.linalg.norm(target - begin)) / LIFT_SPEED_M_S / dt))
         for k in range(1, steps + 1):
             # A garment hangs the same whichever way the hand points: reach for height.
             _teleport_tool(self.world, arm_name, tuple(begin + (target - begin) * k / steps),

@@ -13,6 +13,7 @@ from adapters.sim.config import SimConfig
 from adapters.sim.ground_truth import project
 from adapters.sim.world import GRIPPER_DOWN
 from domain.errors import InvalidInput
+from domain.garments import GarmentCategory
 from domain.geometry import Pose
 from domain.jobs import Scenario
 
@@ -82,6 +83,24 @@ def test_a_hanging_garment_hangs_from_the_gripper_in_view_of_the_hanging_camera(
     x, y = project(frame, point)
     assert 0 <= x < 640
     assert 0 <= y < 480
+
+
+def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(sim):
+    rng_state = np.random.default_rng(11).bit_generator.state
+    sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(11), by_lowest=False)
+    verts = sim.workspace.garments[0].vertices(sim.world)
+    lowest = int(np.argmin(verts[:, 2]))
+    again = np.random.default_rng()
+    again.bit_generator.state = rng_state
+    sim.workspace.hang(GarmentCategory.SHORTS, again, by_lowest=True)
+    assert sim.truth.held_by_lowest_point()
+    arm, vertex = sim.workspace.grasped
+    assert vertex == lowest
+    held = sim.truth.grasped_point()
+    assert held is not None
+    assert np.linalg.norm(held[1] - np.array(sim.arms[arm].state().tcp.position)) < 0.03
+    hanging = sim.workspace.garments[0].vertices(sim.world)
+    assert hanging[:, 2].min() > 0.05  # a pair of shorts clears the table
 
 
 def test_scenarios_still_to_come_are_refused_clearly(sim):
