@@ -481,8 +481,8 @@ def fold_with_arms(
 class FoldedTruth:
     """Ground truth of a folded garment, one entry per fold in the order they were made.
 
-    ``axes``: (start (3,), end (3,)) world metres, where the fold axis crosses the garment's
-    outline (the crease's ends, on the garment); ``top_layers``: (K,) vertex indices of each
+    ``axes``: (start (3,), end (3,)) world metres, the ends of each fold's crease, measured
+    on the folded cloth; ``top_layers``: (K,) vertex indices of each
     fold's top layer; ``supports``: the pins holding each top layer at its thickness.
     """
 
@@ -508,22 +508,21 @@ def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
     return img.astype(bool)
 
 
-def _axis_on_outline(xy: npt.NDArray[np.float64], boundary: Indices,
-                     axis_point: npt.NDArray[np.float64], axis_dir: npt.NDArray[np.float64]
-                     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The outermost points (2,) each where the axis line crosses the outline polygon
-    ``xy[boundary]``: the ends of the crease."""
-    poly = xy[boundary]
-    nxt = np.roll(poly, -1, axis=0)
-    s0 = signed_distance(poly, axis_point, axis_dir)
-    s1 = signed_distance(nxt, axis_point, axis_dir)
-    cross = np.flatnonzero(np.sign(s0) != np.sign(s1))
-    if len(cross) < 2:
+def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: Indices,
+                 axis_dir: npt.NDArray[np.float64]
+                 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The two ends (3,) world metres of a fold's crease as the cloth lies now: the outermost,
+    along ``axis_dir``, of the midpoints of the mesh edges that join the folded part
+    ``moving`` to the rest. Measured after the fold, since the cloth slides a little while it
+    folds, these lie on the garment (the planned axis's ends can fall a few pixels off it)."""
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    inside = np.isin(edges, moving)
+    crossing = edges[inside[:, 0] != inside[:, 1]]
+    if len(crossing) == 0:
         raise InvalidInput("the fold axis does not cross the garment")
-    t = s0[cross] / (s0[cross] - s1[cross])
-    hits = poly[cross] + t[:, None] * (nxt[cross] - poly[cross])
-    along = (hits - axis_point[:2]) @ axis_dir[:2]
-    return hits[int(np.argmin(along))], hits[int(np.argmax(along))]
+    mid = 0.5 * (vertices[crossing[:, 0]] + vertices[crossing[:, 1]])
+    along = mid[:, :2] @ _horizontal_unit(axis_dir)[:2]
+    return mid[int(np.argmin(along))], mid[int(np.argmax(along))]
 
 
 def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
@@ -617,9 +616,6 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
     for point2, dir2, moving in plan:
         axis_point = np.array([point2[0], point2[1], z0])
         axis_dir = np.array([dir2[0], dir2[1], 0.0])
-        a, b = _axis_on_outline(garment.vertices(world)[:, :2], garment.mesh.boundary,
-                                axis_point, axis_dir)
-        truth.axes.append((np.array([a[0], a[1], z0]), np.array([b[0], b[1], z0])))
         hinge = _hinge_dir(xy[moving], axis_point, axis_dir)
         hold = hinge_fold(world, garment, moving, axis_point, hinge, lift_m=thickness,
                           free_band_m=band)
@@ -627,6 +623,9 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
                                           pin=hold.vertices.copy()))
         truth.top_layers.append(moving)
     world.step(workspace.settle_steps // 4)
+    now = garment.vertices(world)
+    truth.axes = [_crease_ends(now, garment.mesh.triangles, moving, np.append(dir2, 0.0))
+                  for _, dir2, moving in plan]
     return truth
 
 

@@ -114,8 +114,6 @@ def test_a_scripted_gfold_folds_a_towel_in_half(sim):
     assert np.mean(verts[top[over], 2] - below[over] >= 0.002) >= 0.8
 
 
-@pytest.mark.xfail(reason="an axis end lands a few px off the garment mask: not yet explained",
-                   strict=False)
 def test_the_fold_axis_ends_lie_on_the_garment(sim):
     truth = folding.lay_out_folded(sim.workspace, GarmentCategory.TOWEL,
                                    np.random.default_rng(5), folds=1)
