@@ -1,10 +1,9 @@
 """Bench the simulated cell for issue 3's "Done when": physics rate, frame time, scene times.
 
-Prints rich tables: steps/s of each category's default mesh (500 vertices, flat on the
-table) with both arms and without them (the arm bodies removed with ``p.removeBody``); the
-time of a 640x480 RGB-D frame of the top camera with a garment in view; the wall time of a
-``spread`` and a ``hanging`` scene with the arms; and of one towel fold in half, when
-``adapters/sim/folding.py`` exists.
+Prints rich tables: steps/s of each category's default mesh (flat on the table) with both
+arms and without them (the arm bodies removed with ``p.removeBody``); the time of a 640x480
+RGB-D frame of the top camera with a garment in view; the wall time of laying out each
+scenario with the arms; and of one towel fold in half by the arms.
 
     .venv/bin/python scripts/bench_sim.py --steps 240 --frames 10
 """
@@ -26,7 +25,7 @@ from rich.console import Console
 from rich.table import Table
 
 from adapters.sim.cell import SimCell
-from adapters.sim.config import SimConfig
+from adapters.sim.config import DEFAULT_MESH_VERTICES, SimConfig
 from adapters.sim.garment import spawn_garment
 from domain.errors import FoldcellError, InvalidInput
 from domain.garments import GarmentCategory
@@ -70,16 +69,23 @@ def frame_times(frames: int) -> dict[str, float]:
         return {k: statistics.median(v) for k, v in parts.items()}
 
 
-def scene_time(scenario: Scenario, category: str, seed: int) -> str:
+def scene_time(scenario: Scenario, categories: list[str], seed: int) -> tuple[str, str]:
     """Wall seconds of ``workspace.prepare`` for one scene, arms in the scene, as text (the
-    error's code when the scene could not be laid out)."""
+    error when the scene could not be laid out), and what the scene holds."""
     with SimCell(SimConfig(seed=0)) as cell:
         t0 = time.perf_counter()
         try:
-            cell.workspace.prepare(scenario, [category], seed)
+            cell.workspace.prepare(scenario, categories, seed)
         except InvalidInput as exc:
-            return f"failed: {exc}"
-        return f"{time.perf_counter() - t0:.2f}"
+            return f"failed: {exc}", ""
+        wall = f"{time.perf_counter() - t0:.2f}"
+        ws = cell.workspace
+        what = ", ".join(g.category.value for g in ws.garments)
+        if scenario is Scenario.HANGING:
+            what += ", by its lowest point" if ws.hung_by_lowest else ", by a random point"
+        if ws.folded is not None:
+            what += f", {len(ws.folded.top_layers)} fold(s)"
+        return wall, what
 
 
 def fold_time() -> tuple[float | None, str]:
@@ -114,7 +120,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10)
     args = ap.parse_args()
 
-    rates = Table(title=f"Physics rate, default mesh (500 vertices) flat on the table, "
+    rates = Table(title=f"Physics rate, default mesh ({DEFAULT_MESH_VERTICES} vertices) flat "
+                        f"on the table, "
                         f"{args.steps} steps at dt = 1/240 s")
     for col in ("category", "steps/s with both arms", "steps/s without arms", "target"):
         rates.add_column(col, justify="left" if col == "category" else "right")
@@ -137,11 +144,15 @@ def main() -> None:
     scenes = Table(title="Scene wall times (arms in the scene)")
     for col in ("what", "wall s", "target"):
         scenes.add_column(col, justify="left" if col == "what" else "right")
-    for scenario, category, seed in ((Scenario.SPREAD, "tshirt", 0),
-                                     (Scenario.HANGING, "tshirt", 4),
-                                     (Scenario.FOLDED, "towel", 8)):
-        scenes.add_row(f"{scenario.value} scene ({category}, seed {seed})",
-                       scene_time(scenario, category, seed), "")
+    for scenario, categories, seed in ((Scenario.SPREAD, ["tshirt"], 0),
+                                       (Scenario.HANGING, ["tshirt"], 6),
+                                       (Scenario.HANGING, ["tshirt"], 4),
+                                       (Scenario.FOLDED, ["towel"], 8),
+                                       (Scenario.FOLDED, ["towel"], 3),
+                                       (Scenario.PILE, ["towel", "tshirt", "pants"], 1),
+                                       (Scenario.PILE, [], 2)):
+        wall, what = scene_time(scenario, categories, seed)
+        scenes.add_row(f"{scenario.value} scene, seed {seed}: {what}", wall, "")
     seconds, why = fold_time()
     scenes.add_row("towel fold in half", "—" if seconds is None else f"{seconds:.1f}",
                    "< 20" + ("" if seconds is None else (" ✓" if seconds < 20 else " ✗")))

@@ -153,12 +153,20 @@ class SimWorkspace(Workspace):
             self.world.step(self.settle_steps // 2)  # done swinging
             # The lowest few, lowest first: the very lowest may lie where no gripper reaches
             # it on the table.
-            lowest = np.argsort(self.garments[0].vertices(self.world)[:, 2])[:5]
+            lowest = [int(v) for v in np.argsort(self.garments[0].vertices(self.world)[:, 2])[:5]]
+            first = (arm_name, vertex)
             self.reset()
             again = np.random.default_rng()
             again.bit_generator.state = state  # the same draws give the same garment
-            arm_name, vertex = self._hang(category, again, [int(v) for v in lowest])
-            self.hung_by_lowest = True
+            try:
+                arm_name, vertex = self._hang(category, again, lowest)
+                self.hung_by_lowest = True
+            except InvalidInput:
+                # None of them is in reach laid flat: it hangs by the random point again
+                # (``hung_by_lowest`` stays False, so the ground truth says so).
+                self.reset()
+                again.bit_generator.state = state
+                arm_name, vertex = self._hang(category, again, [first[1]])
         self.grasped = (arm_name, vertex)
         self.world.step(self.settle_steps)
 
