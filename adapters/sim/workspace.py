@@ -36,6 +36,7 @@ from domain.ports import Workspace
 
 if TYPE_CHECKING:
     from adapters.sim.folding import FoldedTruth
+    from adapters.sim.pile import PileTruth
 
 SETTLE_STEPS = 240
 TABLE_MARGIN_M = 0.03
@@ -69,6 +70,7 @@ class SimWorkspace(Workspace):
         self.garments: list[SimGarment] = []
         self.scenario: Scenario | None = None
         self.folded: FoldedTruth | None = None
+        self.pile: PileTruth | None = None
         self.grasped: tuple[str, int] | None = None  # (arm, vertex) of a hanging garment
         self.hung_by_lowest = False  # whether it hangs by its lowest point
 
@@ -79,6 +81,9 @@ class SimWorkspace(Workspace):
         if self.folded is not None:
             self.folded.release()
             self.folded = None
+        if self.pile is not None:
+            self.pile.release()
+            self.pile = None
         self.world.grasp_hooks.clear()
         self.world.remove_cloths()
         self.garments.clear()
@@ -110,9 +115,14 @@ class SimWorkspace(Workspace):
             # The layers' pins hold the top layer at the cloth's thickness; a grasp (the
             # unfolding) must be free to lift it.
             self.world.grasp_hooks.append(self.folded.release)
+        elif scenario is Scenario.PILE:
+            from adapters.sim.pile import lay_out_pile
+
+            self.pile = lay_out_pile(self, categories, rng)
+            # The heap is pinned (see adapters/sim/pile.py); a grasp frees it.
+            self.world.grasp_hooks.append(self.pile.release)
         else:
-            # `pile` needs crumpled garments: see adapters/sim/pile.py, not wired yet.
-            raise InvalidInput(f"the simulated cell cannot lay out {scenario.value!r} yet")
+            raise InvalidInput(f"the simulated cell cannot lay out {scenario.value!r}")
         for garment in self.garments:
             verts = garment.vertices(self.world)
             if not np.all(np.isfinite(verts)) or np.abs(verts).max() > UNSTABLE_M:

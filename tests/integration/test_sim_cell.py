@@ -103,9 +103,14 @@ def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(sim):
     assert hanging[:, 2].min() > 0.05  # a pair of shorts clears the table
 
 
-def test_scenarios_still_to_come_are_refused_clearly(sim):
-    with pytest.raises(InvalidInput, match="cannot lay out"):
-        sim.workspace.prepare(Scenario.PILE, [], 1)
+def test_a_pile_is_laid_out_pinned_and_a_pile_of_one_is_refused(sim):
+    sim.workspace.prepare(Scenario.PILE, ["towel", "shorts"], 1)
+    assert [g.category.value for g in sim.workspace.garments] == ["towel", "shorts"]
+    assert sim.workspace.pile is not None
+    assert sim.workspace.pile.pinned
+    with pytest.raises(InvalidInput, match="2 to 5"):
+        sim.workspace.prepare(Scenario.PILE, ["towel"], 1)
+    assert sim.workspace.pile is None  # the earlier heap was cleared first
 
 
 def test_the_cell_offers_its_ports_and_they_are_alive(sim):
