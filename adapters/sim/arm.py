@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from datetime import UTC, datetime
 
 import numpy as np
@@ -84,7 +86,7 @@ class SimArm(Arm):
                                             forces=list(JOINT_FORCES), physicsClientId=cid)
                 self.world.step()
                 worst = max(worst, float(np.max(np.abs(self._joints(cid, body) - target))))
-                touched |= self._contacts(cid, body)
+                touched |= self.contacts()
         finally:
             self._moving = False
         tol = self.world.config.tracking_tolerance_rad
@@ -105,7 +107,29 @@ class SimArm(Arm):
         states = p.getJointStates(body, PANDA_ARM_JOINTS, physicsClientId=cid)
         return np.array([s[0] for s in states])
 
-    def _contacts(self, cid: int, body: int) -> set[str]:
+    @contextlib.contextmanager
+    def motion(self) -> Iterator[None]:
+        """Mark the arm as moving for a motion driven from outside (both arms in lock-step);
+        a :meth:`stop` during it sets :attr:`stop_requested`."""
+        self._stop.clear()
+        self._moving = True
+        try:
+            yield
+        finally:
+            self._moving = False
+
+    @property
+    def stop_requested(self) -> bool:
+        """Whether :meth:`stop` was called since the current motion began."""
+        return self._stop.is_set()
+
+    def hold(self) -> None:
+        """Hold the arm where it is now (what a stop does)."""
+        self._hold(self.world.cid, self.body)
+
+    def contacts(self) -> set[str]:
+        """What the arm touches now, cloth aside: "table", "self" or the other arm's name."""
+        cid, body = self.world.cid, self.body
         names = set()
         cloths = set(self.world.cloths)
         for c in p.getContactPoints(bodyA=body, physicsClientId=cid):

@@ -47,6 +47,7 @@ fold, :func:`fold_with_arms`, is the robot's.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -362,30 +363,55 @@ def execute_together(world: SimWorld, arms: dict[str, SimArm],
     steps = max(1, math.ceil(total / dt))
     norm = {n: (t.times - t.times[0]) / durations[n] for n, t in trajectories.items()}
     worst = dict.fromkeys(trajectories, 0.0)
+    touched: dict[str, set[str]] = {n: set() for n in trajectories}
     started = time.perf_counter()
-    for k in range(steps + SETTLE_STEPS):
-        s = min(k + 1, steps) / steps
-        for name, traj in trajectories.items():
-            target = [float(np.interp(s, norm[name], traj.positions[:, j]))
-                      for j in range(traj.positions.shape[1])]
-            p.setJointMotorControlArray(world.arms[name], PANDA_ARM_JOINTS, p.POSITION_CONTROL,
-                                        targetPositions=target, forces=list(JOINT_FORCES),
-                                        physicsClientId=cid)
-        world.step()
-        if k == steps - 1 or k % 8 == 0:  # tracking error sampled: reading joints costs
+    stopped = False
+    with contextlib.ExitStack() as moving:
+        for name in trajectories:
+            moving.enter_context(arms[name].motion())
+        for k in range(steps + SETTLE_STEPS):
+            if any(arms[n].stop_requested for n in trajectories):
+                # One arm stopped stops both: they hold one cloth between them.
+                for n in trajectories:
+                    arms[n].hold()
+                stopped = True
+                break
+            s = min(k + 1, steps) / steps
             for name, traj in trajectories.items():
-                target_now = np.array([np.interp(s, norm[name], traj.positions[:, j])
-                                       for j in range(traj.positions.shape[1])])
-                worst[name] = max(worst[name], float(np.max(np.abs(
-                    _joints(world, name) - target_now))))
+                target = [float(np.interp(s, norm[name], traj.positions[:, j]))
+                          for j in range(traj.positions.shape[1])]
+                p.setJointMotorControlArray(world.arms[name], PANDA_ARM_JOINTS,
+                                            p.POSITION_CONTROL, targetPositions=target,
+                                            forces=list(JOINT_FORCES), physicsClientId=cid)
+            world.step()
+            if k == steps - 1 or k % 8 == 0:  # sampled: reading joints and contacts costs
+                for name, traj in trajectories.items():
+                    target_now = np.array([np.interp(s, norm[name], traj.positions[:, j])
+                                           for j in range(traj.positions.shape[1])])
+                    worst[name] = max(worst[name], float(np.max(np.abs(
+                        _joints(world, name) - target_now))))
+                    touched[name] |= arms[name].contacts()
     tol = world.config.tracking_tolerance_rad
     out = {}
     for name, traj in trajectories.items():
         final = float(np.max(np.abs(_joints(world, name) - traj.positions[-1])))
-        out[name] = Execution(completed=final <= tol, duration_s=time.perf_counter() - started,
-                              message="" if final <= tol else f"final error {final:.3f} rad",
-                              max_tracking_error_rad=worst[name], collisions=())
+        done = final <= tol and not stopped
+        message = "stopped" if stopped else ("" if done else f"final error {final:.3f} rad")
+        out[name] = Execution(completed=done, stopped=stopped,
+                              duration_s=time.perf_counter() - started, message=message,
+                              max_tracking_error_rad=worst[name],
+                              collisions=tuple(sorted(touched[name])))
     return out
+
+
+def _require_done(executions: dict[str, Execution]) -> None:
+    """Raise ``PlanningFailed`` for a motion that was stopped, did not arrive, or met the
+    other arm: the fold does not go on from there."""
+    for name, e in executions.items():
+        others = set(e.collisions) - {"table"}
+        if e.stopped or not e.completed or others:
+            why = e.message or f"{name} touched {', '.join(sorted(others))}"
+            raise PlanningFailed(f"the {name} arm's fold motion failed: {why}")
 
 
 def _joints(world: SimWorld, arm: str) -> npt.NDArray[np.float64]:
@@ -443,18 +469,25 @@ def fold_with_arms(
     above = {n: grasp[i] + [0, 0, APPROACH_HEIGHT_M] for i, n in enumerate(names)}
     at = {n: np.array([grasp[i, 0], grasp[i, 1], grasp[i, 2] + GRASP_HEIGHT_M])
           for i, n in enumerate(names)}
-    # Approach one arm at a time (the planner plans each against the other's present pose),
-    # then go down and fold together.
-    for n in names:
-        executions.append(cell.arms[n].execute(planner.plan(n, tool(above[n]))))
+    # Both approaches are planned against the other arm at its present pose and run
+    # together (one after the other took 6 of a fold's 11 s); the arms work on either side
+    # of the garment, and should they meet on the way the fold fails rather than go on.
+    approach = {n: planner.plan(n, tool(above[n])) for n in names}
+    moved = execute_together(world, cell.arms, approach, time_scale=time_scale)
+    executions += moved.values()
+    _require_done(moved)
     down = {n: planner.cartesian(n, [tool(at[n])]) for n in names}
-    executions += execute_together(world, cell.arms, down, time_scale=time_scale).values()
+    moved = execute_together(world, cell.arms, down, time_scale=time_scale)
+    executions += moved.values()
+    _require_done(moved)
     for n in names:
         cell.arms[n].close_gripper()
     paths = {n: gfold_waypoints(at[n], axis_point, axis_dir, peak_height_m,
                                 end_lift_m=thickness) for n in names}
     folds = {n: planner.cartesian(n, [tool(w) for w in paths[n][1:]]) for n in names}
-    executions += execute_together(world, cell.arms, folds, time_scale=time_scale).values()
+    moved = execute_together(world, cell.arms, folds, time_scale=time_scale)
+    executions += moved.values()
+    _require_done(moved)
     # Stack (and pin) the top layer while the grippers still hold it: released first, the
     # crease acts as a spring and throws the grasped edge back by ~6 cm.
     support = (stack_layer(world, garment, top, thickness, to_world=False)

@@ -10,6 +10,7 @@ import pytest
 
 from adapters.sim.arm import SimArm
 from adapters.sim.config import SimConfig
+from adapters.sim.folding import execute_together
 from adapters.sim.planner import SimPlanner
 from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import IkFailed, PlanningFailed
@@ -84,3 +85,29 @@ def test_unreachable_goals_are_clear_errors(cell):
         planner.plan("right", Pose((0.0, 2.0, 0.1), DOWN))
     with pytest.raises(IkFailed):
         planner.cartesian("right", [Pose((0.0, 2.0, 0.1), DOWN)])
+
+
+def test_a_stop_of_one_arm_halts_both_arms_moving_in_lock_step(cell):
+    world, planner = cell
+    arms = {name: SimArm(world, name) for name in ("left", "right")}
+    goals = {"left": Pose((-0.15, 0.1, 0.25), DOWN), "right": Pose((0.15, 0.1, 0.25), DOWN)}
+    paths = {n: planner.plan(n, goals[n]) for n in arms}
+    slow = {n: type(t)(t.arm, t.joint_names, t.positions, t.times * 20) for n, t in paths.items()}
+    original_step = world.step
+    stop_called_at: list[float] = []
+
+    def step_and_stop(n: int = 1) -> None:
+        original_step(n)
+        if world.sim_time_s > 1.0 and not stop_called_at:
+            stop_called_at.append(world.sim_time_s)
+            arms["left"].stop()
+
+    world.step = step_and_stop  # type: ignore[method-assign]
+    results = execute_together(world, arms, slow)
+    world.step = original_step  # type: ignore[method-assign]
+    assert all(r.stopped and not r.completed for r in results.values())
+    assert world.sim_time_s - stop_called_at[0] <= world.config.time_step_s + 1e-9
+    before = {n: np.array(a.state().joint_positions) for n, a in arms.items()}
+    world.step(48)
+    for n, a in arms.items():
+        assert np.max(np.abs(np.array(a.state().joint_positions) - before[n])) < 0.01
