@@ -29,6 +29,10 @@ AREAL_DENSITY = {
 }
 
 
+MAX_STIFFNESS_PER_KG = 700.0
+"""The stiffest elastic spring constant per kilogram of cloth that stays stable."""
+
+
 @dataclass(frozen=True)
 class ClothParams:
     """Mass and stiffness of one garment's mass-spring model."""
@@ -133,9 +137,12 @@ def sample_cloth_params(
     x, y = outline.polygon[:, 0], outline.polygon[:, 1]
     area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
     lo, hi = AREAL_DENSITY[category]
+    mass = area * float(rng.uniform(lo, hi))
     return ClothParams(
-        mass_kg=area * float(rng.uniform(lo, hi)),
-        elastic_stiffness=float(rng.uniform(30.0, 60.0)),
+        mass_kg=mass,
+        # Capped by mass: the lightest T-shirts (56-64 g) with the stiffest springs blew up
+        # when lifted (stiffness/mass above ~800/kg at dt = 1/240 s).
+        elastic_stiffness=min(float(rng.uniform(30.0, 60.0)), MAX_STIFFNESS_PER_KG * mass),
         bending_stiffness=float(rng.uniform(1.0, 4.0)),
         damping=float(rng.uniform(0.05, 0.15)),
         friction=float(rng.uniform(0.5, 0.9)),

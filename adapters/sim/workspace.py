@@ -45,6 +45,7 @@ HANG_HEIGHT_M = 1.15
 (with the tool pointing anywhere), so that a shirt held by a sleeve's end clears the table."""
 HANG_POINT = (0.0, -0.15)  # where, above the table, garments hang for classification
 MAX_GRASP_TRIES = 40
+HANG_TRIES = 3
 LIFT_SPEED_M_S = 0.4  # faster, the cloth lags the gripper and explodes
 UNSTABLE_M = 3.0  # a cloth vertex this far from the table centre means the cloth exploded
 
@@ -184,20 +185,35 @@ class SimWorkspace(Workspace):
               candidates: Sequence[int] | None) -> tuple[str, int]:
         """Spawn a garment flat, grip it at the first of ``candidates`` (vertices) that a
         gripper reaches (random vertices when None) and carry it to the hanging point;
-        returns (arm, vertex)."""
-        garment = self._spawn(category, rng, warp_m=0.0)
-        self.world.step(self.settle_steps // 2)
-        verts = garment.vertices(self.world)
-        order = rng.permutation(len(verts))[:MAX_GRASP_TRIES]
-        for v in map(int, order if candidates is None else candidates):
-            arm_name = "right" if verts[v, 0] >= 0 else "left"
-            if self._grip(arm_name, verts[v]):
-                break
-        else:
-            raise InvalidInput("the simulated grippers reach no point of the garment "
-                               "they should hold")
-        self._lift(arm_name, verts[v])
-        return arm_name, v
+        returns (arm, vertex).
+
+        A cloth that blows up on the way (measured: one T-shirt in a handful, at 0.4 m/s) is
+        laid out again, identical, and taken by the next candidate.
+        """
+        state = rng.bit_generator.state
+        tried = 0
+        for attempt in range(HANG_TRIES):
+            if attempt:
+                self.reset()
+                rng.bit_generator.state = state  # the same draws give the same garment
+            garment = self._spawn(category, rng, warp_m=0.0)
+            self.world.step(self.settle_steps // 2)
+            verts = garment.vertices(self.world)
+            order = [int(v) for v in rng.permutation(len(verts))[:MAX_GRASP_TRIES]]
+            for v in (order if candidates is None else list(candidates))[tried:]:
+                tried += 1
+                arm_name = "right" if verts[v, 0] >= 0 else "left"
+                if self._grip(arm_name, verts[v]):
+                    break
+            else:
+                raise InvalidInput("the simulated grippers reach no point of the garment "
+                                   "they should hold")
+            self._lift(arm_name, verts[v])
+            now = garment.vertices(self.world)
+            if np.all(np.isfinite(now)) and np.abs(now).max() < UNSTABLE_M:
+                return arm_name, v
+        raise InvalidInput(f"the simulated {category.value} blew up each of {HANG_TRIES} "
+                           "times it was lifted; try another seed")
 
     def _grip(self, arm_name: str, point: npt.NDArray[np.float64]) -> bool:
         """Put ``arm_name``'s fingertips 1 cm above ``point`` on the table and close; whether

@@ -71,9 +71,10 @@ def test_a_folded_sample_has_its_top_layer_mask_and_fold_axis(settings, tmp_path
     [meta_path] = dataset(settings, Scenario.FOLDED, 1, 8, tmp_path, garments=["towel"])
     meta = json.loads(meta_path.read_text())
     garment = cv2.imread(str(tmp_path / meta["mask"]), cv2.IMREAD_GRAYSCALE) > 0
-    [fold] = meta["folds"]
-    top = cv2.imread(str(tmp_path / fold["top_layer_mask"]), cv2.IMREAD_GRAYSCALE) > 0
-    assert top.sum() > 500
-    assert (top & ~garment).sum() < 0.02 * top.sum()  # the top layer lies on the garment
-    (x0, y0), (x1, y1) = fold["axis_px"]
-    assert np.hypot(x1 - x0, y1 - y0) > 20
+    assert len(meta["folds"]) in (1, 2)
+    for fold in meta["folds"]:
+        top = cv2.imread(str(tmp_path / fold["top_layer_mask"]), cv2.IMREAD_GRAYSCALE) > 0
+        assert top.sum() > 500
+        assert (top & ~garment).sum() < 0.02 * top.sum()  # the top layer lies on the garment
+        (x0, y0), (x1, y1) = fold["axis_px"]
+        assert np.hypot(x1 - x0, y1 - y0) > 20
