@@ -60,6 +60,7 @@ import numpy.typing as npt
 import pybullet as p
 
 from adapters.sim.arm import JOINT_FORCES, SETTLE_STEPS, SimArm
+from adapters.sim.barycentric import cover
 from adapters.sim.garment import SimGarment
 from adapters.sim.ground_truth import project
 from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
@@ -176,17 +177,8 @@ def surface_below(vertices: Points3, triangles: npt.NDArray[np.integer], query: 
     """
     keep = ~np.isin(triangles, excluded).any(axis=1)
     tris = vertices[triangles[keep]]  # (T', 3, 3)
-    q = vertices[query][:, None, :2]  # (K, 1, 2)
-    a, b, c = tris[None, :, 0, :2], tris[None, :, 1, :2], tris[None, :, 2, :2]
-    v0, v1, v2 = b - a, c - a, q - a
-    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
-    den = np.where(np.abs(den) < 1e-12, np.nan, den)
-    w1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
-    w2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
-    w0 = 1.0 - w1 - w2
-    inside = (w0 >= -1e-6) & (w1 >= -1e-6) & (w2 >= -1e-6)
-    z = w0 * tris[None, :, 0, 2] + w1 * tris[None, :, 1, 2] + w2 * tris[None, :, 2, 2]
-    z = np.where(inside, z, -np.inf)
+    inside, w = cover(vertices[query][:, :2], tris, tolerance=1e-6)
+    z = np.where(inside, (w * tris[None, :, :, 2]).sum(axis=-1), -np.inf)
     best = z.max(axis=1) if z.shape[1] else np.full(len(query), -np.inf)
     out: npt.NDArray[np.float64] = np.where(np.isfinite(best), best, np.nan)
     return out

@@ -85,12 +85,12 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
+from adapters.sim.barycentric import cover
 from adapters.sim.config import SimConfig
 from adapters.sim.folding import CLOTH_THICKNESS_M, LayerSupport
-from adapters.sim.garment import SimGarment, outline_of, spawn_garment
-from adapters.sim.mesh_assets import load_tshirt
-from adapters.sim.meshing import ClothMesh, mesh_outline
-from adapters.sim.outlines import Outline, sample_outline
+from adapters.sim.garment import SimGarment, spawn_garment
+from adapters.sim.meshing import ClothMesh
+from adapters.sim.outlines import Outline
 from adapters.sim.world import TABLE_THICKNESS_M, SimWorld
 from domain.errors import InvalidInput
 from domain.garments import GarmentCategory
@@ -246,12 +246,7 @@ def lay_out_pile(workspace: SimWorkspace, categories: Sequence[GarmentCategory],
 
 def _plan(workspace: SimWorkspace, category: GarmentCategory,
           rng: np.random.Generator) -> _Plan:
-    if category is GarmentCategory.TSHIRT and workspace.tshirt_mesh is not None:
-        mesh = load_tshirt(workspace.tshirt_mesh, target_vertices=workspace.mesh_vertices)
-        outline = outline_of(category, mesh)
-    else:
-        outline = sample_outline(category, rng)
-        mesh = mesh_outline(outline, target_vertices=workspace.mesh_vertices)
+    outline, mesh = workspace.garment_shape(category, rng)
     seed = int(rng.integers(1 << 31))
     vertex = int(rng.integers(len(mesh.vertices)))
     x, y = rng.normal(0.0, PLACE_SIGMA_M, 2)
@@ -494,23 +489,6 @@ def stack_garments(shapes: Sequence[Points3], triangles: Sequence[Triangles],
     return out
 
 
-def _barycentric(points_xy: npt.NDArray[np.float64], tris: npt.NDArray[np.float64]
-                 ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]]:
-    """Which of ``tris`` (T, 3, 3) cover each of ``points_xy`` (P, 2) seen from above, and
-    the barycentric weights of each point in each triangle: (P, T) bool and (P, T, 3)
-    (meaningless where not covered). Triangles seen edge-on cover nothing."""
-    a, b, c = tris[None, :, 0, :2], tris[None, :, 1, :2], tris[None, :, 2, :2]
-    q = points_xy[:, None, :]
-    v0, v1, v2 = b - a, c - a, q - a
-    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
-    den = np.where(np.abs(den) < 1e-12, np.nan, den)
-    w1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
-    w2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
-    w0 = 1.0 - w1 - w2
-    inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9)  # NaN compares False
-    return inside, np.stack([w0, w1, w2], axis=-1)
-
-
 def _blocks(points_xy: npt.NDArray[np.float64], tris: npt.NDArray[np.float64]
             ) -> Iterator[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]]:
     """The points (P, 2) in blocks of ``_CHUNK`` neighbours along x, each with the triangles
@@ -531,7 +509,7 @@ def _highest_cover(points_xy: npt.NDArray[np.float64], tris: npt.NDArray[np.floa
     ``offset`` (T,), metres; NaN where none covers it."""
     out = np.full(len(points_xy), np.nan)
     for idx, near in _blocks(points_xy, tris):
-        inside, w = _barycentric(points_xy[idx], tris[near])
+        inside, w = cover(points_xy[idx], tris[near])
         z = (w * tris[near][None, :, :, 2]).sum(axis=-1) + offset[near][None, :]
         top = np.where(inside, z, -np.inf).max(axis=1, initial=-np.inf)
         out[idx] = np.where(np.isfinite(top), top, np.nan)
@@ -546,7 +524,7 @@ def _clearing_raise(points: npt.NDArray[np.float64], need_z: npt.NDArray[np.floa
     the largest raise each corner needs; 0 where the triangle clears them already."""
     out = np.zeros((len(tris), 3))
     for idx, near in _blocks(points, tris):
-        inside, w = _barycentric(points[idx], tris[near])
+        inside, w = cover(points[idx], tris[near])
         z = (w * tris[near][None, :, :, 2]).sum(axis=-1)
         short = np.maximum(np.where(inside, need_z[idx, None] - z, 0.0), 0.0)
         per_corner = np.where(inside[..., None],

@@ -19,8 +19,8 @@ from adapters.sim.arm import SimArm
 from adapters.sim.config import DEFAULT_MESH_VERTICES
 from adapters.sim.garment import SimGarment, outline_of, outline_to_world, spawn_garment
 from adapters.sim.mesh_assets import load_tshirt
-from adapters.sim.meshing import mesh_outline
-from adapters.sim.outlines import sample_outline
+from adapters.sim.meshing import ClothMesh, mesh_outline
+from adapters.sim.outlines import Outline, sample_outline
 from adapters.sim.world import (
     GRIPPER_DOWN,
     PANDA_ARM_JOINTS,
@@ -236,14 +236,19 @@ class SimWorkspace(Workspace):
                            keep_fingers=True, pointing_down=False)
             self.world.step()
 
-    def _spawn(self, category: GarmentCategory, rng: np.random.Generator, *, warp_m: float,
-               height_m: float = 0.01, centre_sigma_m: float = 0.03) -> SimGarment:
+    def garment_shape(self, category: GarmentCategory, rng: np.random.Generator
+                      ) -> tuple[Outline, ClothMesh]:
+        """A garment's outline and cloth mesh: sampled for ``category``, or the real T-shirt's
+        (decimated) when the workspace has one."""
         if category is GarmentCategory.TSHIRT and self.tshirt_mesh is not None:
             mesh = load_tshirt(self.tshirt_mesh, target_vertices=self.mesh_vertices)
-            outline = outline_of(category, mesh)
-        else:
-            outline = sample_outline(category, rng)
-            mesh = mesh_outline(outline, target_vertices=self.mesh_vertices)
+            return outline_of(category, mesh), mesh
+        outline = sample_outline(category, rng)
+        return outline, mesh_outline(outline, target_vertices=self.mesh_vertices)
+
+    def _spawn(self, category: GarmentCategory, rng: np.random.Generator, *, warp_m: float,
+               height_m: float = 0.01, centre_sigma_m: float = 0.03) -> SimGarment:
+        outline, mesh = self.garment_shape(category, rng)
         yaw = self._fitting_yaw(outline.polygon, rng)
         pose = (float(rng.normal(0, centre_sigma_m)), float(rng.normal(0.0, centre_sigma_m)),
                 yaw)
