@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 DEFAULT_MESH_VERTICES = 500
-"""Vertices of a garment's cloth mesh. The largest towels step at ~87 steps/s at 500 on one
-core, 101 at 450; but at 450 the stacked top layer of a folded towel pushed parts of the
-bottom layer up by 1–3 cm, so 500 stays until that is understood."""
+"""Vertices of a garment's cloth mesh. The largest towels step at ~96 steps/s at 500 on one
+core of the faster development machine, 101 at 450; but at 450 a pair of shorts hung by its
+lowest point blew up, so 500 stays: a stable cloth over 4 % of step rate."""
 
 
 @dataclass(frozen=True)
