@@ -369,19 +369,18 @@ def execute_together(world: SimWorld, arms: dict[str, SimArm],
                 stopped = True
                 break
             s = min(k + 1, steps) / steps
-            for name, traj in trajectories.items():
-                target = [float(np.interp(s, norm[name], traj.positions[:, j]))
-                          for j in range(traj.positions.shape[1])]
+            targets = {name: np.array([np.interp(s, norm[name], traj.positions[:, j])
+                                       for j in range(traj.positions.shape[1])])
+                       for name, traj in trajectories.items()}
+            for name, target in targets.items():
                 p.setJointMotorControlArray(world.arms[name], PANDA_ARM_JOINTS,
-                                            p.POSITION_CONTROL, targetPositions=target,
+                                            p.POSITION_CONTROL, targetPositions=target.tolist(),
                                             forces=list(JOINT_FORCES), physicsClientId=cid)
             world.step()
             if k == steps - 1 or k % 8 == 0:  # sampled: reading joints and contacts costs
-                for name, traj in trajectories.items():
-                    target_now = np.array([np.interp(s, norm[name], traj.positions[:, j])
-                                           for j in range(traj.positions.shape[1])])
+                for name, target in targets.items():
                     worst[name] = max(worst[name], float(np.max(np.abs(
-                        _joints(world, name) - target_now))))
+                        _joints(world, name) - target))))
                     touched[name] |= arms[name].contacts()
     tol = world.config.tracking_tolerance_rad
     out = {}

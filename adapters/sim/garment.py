@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,7 +10,7 @@ import numpy.typing as npt
 from adapters.sim import textures
 from adapters.sim.config import DEFAULT_MESH_VERTICES
 from adapters.sim.meshing import ClothMesh, mesh_outline, write_obj
-from adapters.sim.outlines import Outline, sample_outline
+from adapters.sim.outlines import Outline, outline_to_world, sample_outline, signed_area
 from adapters.sim.world import SimWorld
 from domain.garments import GarmentCategory
 
@@ -134,8 +133,7 @@ def sample_cloth_params(
     cloth of a few hundred vertices stays stable at dt = 1/240 s (too stiff explodes, too
     soft sags like gauze).
     """
-    x, y = outline.polygon[:, 0], outline.polygon[:, 1]
-    area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+    area = abs(signed_area(outline.polygon))
     lo, hi = AREAL_DENSITY[category]
     mass = area * float(rng.uniform(lo, hi))
     return ClothParams(
@@ -147,15 +145,6 @@ def sample_cloth_params(
         damping=float(rng.uniform(0.05, 0.15)),
         friction=float(rng.uniform(0.5, 0.9)),
     )
-
-
-def outline_to_world(xy: npt.NDArray[np.float64],
-                     pose_xy_yaw: tuple[float, float, float]) -> npt.NDArray[np.float64]:
-    """(N, 2) garment-frame points placed at ``(x, y, yaw)`` in the world."""
-    x, y, yaw = pose_xy_yaw
-    c, s = math.cos(yaw), math.sin(yaw)
-    out: npt.NDArray[np.float64] = xy @ np.array([[c, s], [-s, c]]) + np.array([x, y])
-    return out
 
 
 def _smooth_warp(xy: npt.NDArray[np.float64], rng: np.random.Generator,

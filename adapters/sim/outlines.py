@@ -122,10 +122,16 @@ class Outline:
 
         Returns (N,2) metres in the world frame.
         """
-        x, y, theta = pose_xy_theta
-        c, s = math.cos(theta), math.sin(theta)
-        rotation = np.array([[c, -s], [s, c]])
-        return np.asarray(self.polygon @ rotation.T + np.array([x, y]), dtype=np.float64)
+        return outline_to_world(self.polygon, pose_xy_theta)
+
+
+def outline_to_world(xy: Points2, pose_xy_yaw: tuple[float, float, float]) -> Points2:
+    """(N, 2) garment-frame points placed at ``(x, y, yaw)`` in the world: rotated by
+    ``yaw`` (rad), then shifted."""
+    x, y, yaw = pose_xy_yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    out: Points2 = xy @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+    return out
 
 
 def signed_area(polygon: Points2) -> float:

@@ -17,10 +17,10 @@ import pybullet as p
 
 from adapters.sim.arm import SimArm
 from adapters.sim.config import DEFAULT_MESH_VERTICES
-from adapters.sim.garment import SimGarment, outline_of, outline_to_world, spawn_garment
+from adapters.sim.garment import SimGarment, outline_of, spawn_garment
 from adapters.sim.mesh_assets import load_tshirt
 from adapters.sim.meshing import ClothMesh, mesh_outline
-from adapters.sim.outlines import Outline, sample_outline
+from adapters.sim.outlines import Outline, outline_to_world, sample_outline
 from adapters.sim.world import (
     GRIPPER_DOWN,
     PANDA_ARM_JOINTS,
@@ -165,7 +165,6 @@ class SimWorkspace(Workspace):
             # The lowest few, lowest first: the very lowest may lie where no gripper reaches
             # it on the table.
             lowest = [int(v) for v in np.argsort(self.garments[0].vertices(self.world)[:, 2])[:5]]
-            first = (arm_name, vertex)
             self.reset()
             again = np.random.default_rng()
             again.bit_generator.state = state  # the same draws give the same garment
@@ -177,7 +176,7 @@ class SimWorkspace(Workspace):
                 # (``hung_by_lowest`` stays False, so the ground truth says so).
                 self.reset()
                 again.bit_generator.state = state
-                arm_name, vertex = self._hang(category, again, [first[1]])
+                arm_name, vertex = self._hang(category, again, [vertex])
         self.grasped = (arm_name, vertex)
         self.world.step(self.settle_steps)
 

@@ -35,6 +35,15 @@ def test_a_gfold_path_is_a_triangle_peaking_above_the_axis_and_ending_mirrored()
     assert np.allclose(path[:, 1], 0.0)  # in the plane perpendicular to the axis
 
 
+def _stacking(verts: npt.NDArray[np.float64], triangles: npt.NDArray[np.int64],
+              top: npt.NDArray[np.int64]) -> tuple[float, float]:
+    """Of a top layer's vertices: the share over another part of the cloth, and the share of
+    those that stand at least 2 mm above it."""
+    below = folding.surface_below(verts, triangles, top, top)
+    over = ~np.isnan(below)
+    return float(over.mean()), float(np.mean(verts[top[over], 2] - below[over] >= 0.002))
+
+
 def _erode(mask: npt.NDArray[np.bool_], px: int = 9) -> npt.NDArray[np.bool_]:
     return cv2.erode(mask.astype(np.uint8), np.ones((px, px), np.uint8)).astype(bool)
 
@@ -46,10 +55,9 @@ def test_a_folded_towel_shows_its_top_layer_above_the_bottom_layer_in_depth(sim)
     verts = garment.vertices(sim.world)
     top = truth.top_layers[0]
     # From the vertices: the top layer over the bottom one, by the thickness.
-    below = folding.surface_below(verts, garment.mesh.triangles, top, top)
-    over = ~np.isnan(below)
-    assert over.mean() > 0.8
-    assert np.mean(verts[top[over], 2] - below[over] >= 0.002) >= 0.8
+    covered, raised = _stacking(verts, garment.mesh.triangles, top)
+    assert covered > 0.8
+    assert raised >= 0.8
     # From the sensor (with noise): mean heights of the two layers' inner pixels.
     frame, mask = sim.truth.capture_with_mask("top")
     masks, _ = folding.top_layer_mask(truth, frame, mask, verts, garment.mesh.triangles)
@@ -76,9 +84,7 @@ def test_two_folds_give_non_overlapping_top_layers_inside_the_garment(sim):
     # Both layers stand on the bottom one at the cloth's thickness, and the bottom stays flat.
     verts = garment.vertices(sim.world)
     for top in truth.top_layers:
-        below = folding.surface_below(verts, garment.mesh.triangles, top, top)
-        over = ~np.isnan(below)
-        assert np.mean(verts[top[over], 2] - below[over] >= 0.002) >= 0.8
+        assert _stacking(verts, garment.mesh.triangles, top)[1] >= 0.8
     bottom = np.setdiff1d(np.arange(len(verts)), np.concatenate(truth.top_layers))
     assert np.mean(verts[bottom, 2] < 0.006) > 0.9
 
@@ -108,10 +114,7 @@ def test_a_scripted_gfold_folds_a_towel_in_half(sim):
     assert np.linalg.norm((after["corner-2"] - after["corner-1"])[:2]) < 0.03
     assert np.linalg.norm((after["corner-3"] - after["corner-4"])[:2]) < 0.03
     verts = garment.vertices(sim.world)
-    top = result.top_layer
-    below = folding.surface_below(verts, garment.mesh.triangles, top, top)
-    over = ~np.isnan(below)
-    assert np.mean(verts[top[over], 2] - below[over] >= 0.002) >= 0.8
+    assert _stacking(verts, garment.mesh.triangles, result.top_layer)[1] >= 0.8
 
 
 def test_the_fold_axis_ends_lie_on_the_garment(sim):
