@@ -15,6 +15,7 @@ from rich.table import Table
 from rich.text import Text
 
 from app.client import ClientError, FoldcellClient
+from app.perception_cli import background_cli, eval_cli, models_cli, perceive_cli
 from app.settings import ConfigError, Settings, load_settings, masked
 
 EXIT_CONFIG = 2
@@ -35,6 +36,10 @@ cli.add_typer(db_cli, name="db")
 cli.add_typer(jobs_cli, name="jobs")
 cli.add_typer(cell_cli, name="cell")
 cli.add_typer(sim_cli, name="sim")
+cli.add_typer(background_cli, name="background")
+cli.add_typer(models_cli, name="models")
+cli.add_typer(perceive_cli, name="perceive")
+cli.add_typer(eval_cli, name="eval")
 
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", "-c", help="TOML config file (default: $FOLDCELL_CONFIG).",
@@ -288,10 +293,14 @@ def sim_snapshot(
 @sim_cli.command("dataset")
 def sim_dataset(
     scenario: Annotated[str, typer.Option(help="spread, folded or hanging")],
-    count: Annotated[int, typer.Option(help="Number of samples.")],
     out: Annotated[Path, typer.Option(help="Folder to write.")],
+    count: Annotated[int | None, typer.Option(
+        help="Number of samples (default with --mix: their sum).")] = None,
     seed: int = 0,
     garment: Annotated[list[str] | None, typer.Option("--garment", "-g")] = None,
+    mix: Annotated[str | None, typer.Option(
+        help="Categories and counts, e.g. towel=53,shorts=32,pants=54,tshirt=61,shirt=90 "
+             "(thesis Table 3.1), in an order shuffled by --seed.")] = None,
     empty_table: Annotated[bool, typer.Option(
         "--empty-table", help="Background-only images, for learning the background model.")]
     = False,
@@ -300,15 +309,25 @@ def sim_dataset(
     """Write labelled samples (RGB, depth, mask, JSON ground truth) of simulated scenes."""
     from rich.progress import Progress
 
-    from app.sim_tools import dataset
+    from app.sim_tools import dataset, parse_mix
     from domain.errors import FoldcellError
 
     settings = _settings(config)
+    try:
+        mixed = parse_mix(mix) if mix is not None else None
+    except FoldcellError as exc:
+        _error(exc.code, exc.message)
+        raise typer.Exit(1) from None
+    if count is None:
+        if mixed is None:
+            _error("invalid_input", "--count is required without --mix")
+            raise typer.Exit(1)
+        count = sum(mixed.values())
     with Progress(console=err_console, transient=True) as bar:
         task = bar.add_task("samples", total=count)
         try:
             written = dataset(settings, _scenario(scenario), count, seed, out,
-                              garments=garment or [], empty_table=empty_table,
+                              garments=garment or [], empty_table=empty_table, mix=mixed,
                               progress=lambda done, _total: bar.update(task, completed=done))
         except FoldcellError as exc:
             _error(exc.code, exc.message)

@@ -2,7 +2,8 @@
 
 Datasets are for developing and evaluating the perception offline. Every sample is written
 as ``NNNN_rgb.png`` (RGB), ``NNNN_depth.png`` (uint16 millimetres, 0 = missing),
-``NNNN_mask.png`` (the garment, 255) and ``NNNN.json`` (the ground truth).
+``NNNN_mask.png`` (the garment, 255; the table in an empty-table sample) and ``NNNN.json``
+(the ground truth).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from app.bootstrap import sim_cell
 from app.settings import Settings
 from domain.errors import InvalidInput
 from domain.frames import RgbdFrame
+from domain.garments import GarmentCategory
 from domain.jobs import Scenario
 
 WRIST_STEP_DEG = 10.0  # the Panda's last joint turns ±166°: 34 views of 10° fit
@@ -42,12 +44,42 @@ def snapshot(settings: Settings, scenario: Scenario, seed: int, garments: Sequen
     return out
 
 
+def parse_mix(text: str) -> dict[str, int]:
+    """``"towel=53,shorts=32"`` → ``{"towel": 53, "shorts": 32}``, checked."""
+    mix: dict[str, int] = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, sep, number = part.partition("=")
+        try:
+            category = GarmentCategory(name.strip()).value
+            n = int(number) if sep else -1
+        except ValueError:
+            n = -1
+            category = name
+        if n < 1 or category in mix:
+            raise InvalidInput(f"--mix wants CATEGORY=COUNT pairs of distinct categories "
+                               f"({', '.join(c.value for c in GarmentCategory)}), not {part!r}")
+        mix[category] = n
+    if not mix:
+        raise InvalidInput("--mix is empty")
+    return mix
+
+
+def mix_order(mix: dict[str, int], seed: int) -> list[str]:
+    """The category of every sample: ``mix``'s counts, in an order shuffled by ``seed``."""
+    order = [c for c, n in mix.items() for _ in range(n)]
+    np.random.default_rng(seed).shuffle(order)
+    return order
+
+
 def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: Path, *,
             garments: Sequence[str] = (), empty_table: bool = False,
+            mix: dict[str, int] | None = None,
             wrist_step_deg: float = WRIST_STEP_DEG,
             progress: Progress | None = None) -> list[Path]:
     """Write ``count`` labelled samples; sample ``i`` is the scene of seed ``seed + i``.
 
+    With ``mix`` (category → count; ``count`` must be their sum) sample ``i`` holds the
+    ``i``-th category of :func:`mix_order`, e.g. the thesis's test set of Table 3.1.
     A hanging sample also holds depth views taken while the holding wrist turns in steps of
     ``wrist_step_deg`` (thesis §6.1: 10°).
     """
@@ -56,7 +88,15 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
                            f" scenes, not {scenario.value}")
     if count < 1:
         raise InvalidInput("--count must be at least 1")
+    order: list[str] | None = None
+    if mix is not None:
+        if garments or empty_table:
+            raise InvalidInput("--mix goes without --garment and --empty-table")
+        order = mix_order(mix, seed)
+        if len(order) != count:
+            raise InvalidInput(f"--mix makes {len(order)} samples but --count is {count}")
     out.mkdir(parents=True, exist_ok=True)
+    _write_manifest(out, scenario, count, seed, garments, empty_table, mix)
     written: list[Path] = []
     with sim_cell(settings) as cell:
         for i in range(count):
@@ -65,10 +105,11 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
                 cell.workspace.reset()
                 written.append(_empty_sample(cell, stem, seed + i))
             elif scenario is Scenario.HANGING:
-                cell.workspace.prepare(scenario, garments, seed + i)
+                cell.workspace.prepare(scenario, [order[i]] if order else garments, seed + i)
                 written.append(_hanging_sample(cell, stem, seed + i, wrist_step_deg))
             else:
-                cell.workspace.prepare(scenario, garments, seed + i)
+                chosen = [order[i]] if order is not None else garments
+                cell.workspace.prepare(scenario, chosen, seed + i)
                 written.append(_top_sample(cell, stem, seed + i, scenario))
             if progress is not None:
                 progress(i + 1, count)
@@ -126,12 +167,29 @@ def _wrist_views(cell: SimCell, arm: str, stem: Path, step_deg: float) -> list[d
 
 
 def _empty_sample(cell: SimCell, stem: Path, seed: int) -> Path:
+    """The empty table; its mask marks the table's pixels (for ``background learn --mask``)."""
     cell.world.step(1)
-    frame = cell.cameras["top"].capture()
-    _write_frame(stem, frame, None)
+    frame, table = cell.truth.capture_with_table_mask("top")
+    _write_frame(stem, frame, table)
     meta = _frame_meta(frame, stem, "top")
-    meta.update(scenario="empty-table", seed=seed)
+    meta.update(scenario="empty-table", seed=seed, mask_holds="table")
     return _write_json(stem, meta)
+
+
+def _write_manifest(out: Path, scenario: Scenario, count: int, seed: int,
+                    garments: Sequence[str], empty_table: bool,
+                    mix: dict[str, int] | None) -> None:
+    """``dataset.json``: how the folder was made, so that what is learned from it can say."""
+    args = [f"--scenario {scenario.value}", f"--count {count}", f"--seed {seed}"]
+    args += [f"-g {g}" for g in garments]
+    if mix:
+        args.append("--mix " + ",".join(f"{c}={n}" for c, n in mix.items()))
+    if empty_table:
+        args.append("--empty-table")
+    meta = {"made_by": "foldcell sim dataset " + " ".join(args), "scenario": scenario.value,
+            "count": count, "seed": seed, "mix": mix, "garments": list(garments),
+            "empty_table": empty_table}
+    (out / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
 # -- files --------------------------------------------------------------------------------

@@ -97,3 +97,9 @@ class InvalidInput(FoldcellError):
     """Malformed data handed to the domain: a corrupt image, a bad array shape."""
 
     code = "invalid_input"
+
+
+class UnreadableFile(InvalidInput):
+    """An input file (image, model, dataset) is missing, corrupt or of another format."""
+
+    code = "unreadable_file"

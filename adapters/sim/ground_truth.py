@@ -57,6 +57,11 @@ class SimGroundTruth:
         cloths = np.array(self.world.cloths or [-2])
         return frame, np.isin(seg.body, cloths)
 
+    def capture_with_table_mask(self, camera: str) -> tuple[RgbdFrame, Mask]:
+        """A frame of ``camera`` and the mask of the table top's pixels in it."""
+        frame, seg = self.cameras[camera].capture_with_segmentation()
+        return frame, seg.body == self.world.table
+
     def folded_layers(self, frame: RgbdFrame, garment_mask: Mask
                       ) -> tuple[list[Mask], list[tuple[tuple[float, float], tuple[float, float]]]]:
         """A folded garment's top-layer masks in ``frame`` and its fold axes' ends in pixels."""

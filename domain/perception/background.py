@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -76,6 +77,9 @@ class BackgroundModel:
 
     ``weights`` (K,) priors π_k; ``means`` (K, 3) μ_k and ``covariances`` (K, 3, 3) Σ_k in RGB
     0–255; ``p_foreground`` / ``p_background``: the likelihood thresholds P_F < P_B.
+    ``region``: the table's outline in the image, (R, 2) pixels, or None for the whole
+    image. The thesis masks out what is not table by calibration; here the region is
+    learned with the colours (:func:`table_region`), and nothing outside it is garment.
     """
 
     weights: npt.NDArray[np.float64]
@@ -83,9 +87,11 @@ class BackgroundModel:
     covariances: npt.NDArray[np.float64]
     p_foreground: float
     p_background: float
+    region: npt.NDArray[np.float64] | None = None
 
     @classmethod
-    def learn(cls, colours: Colours, k: int = DEFAULT_COMPONENTS) -> BackgroundModel:
+    def learn(cls, colours: Colours, k: int = DEFAULT_COMPONENTS,
+              region: npt.NDArray[np.float64] | None = None) -> BackgroundModel:
         """Learn from background pixels ``colours`` (N, 3): the palette split, then the
         maximum-likelihood prior, mean and covariance of each cluster (eqs. 3.2–3.4), then
         P_F and P_B as the 3 % and 20 % quantiles of the training likelihoods (eq. 3.5)."""
@@ -98,30 +104,56 @@ class BackgroundModel:
         model = cls(weights, means, covs, 0.0, 0.0)
         p = model.likelihood(x)
         p_f, p_b = np.quantile(p, [FOREGROUND_QUANTILE, BACKGROUND_QUANTILE])
-        return cls(weights, means, covs, float(p_f), float(p_b))
+        return cls(weights, means, covs, float(p_f), float(p_b), region)
+
+    def region_mask(self, shape: tuple[int, int]) -> npt.NDArray[np.bool_]:
+        """(H, W) True inside the table region (everywhere when there is none)."""
+        if self.region is None:
+            return np.ones(shape, dtype=bool)
+        out = np.zeros(shape, dtype=np.uint8)
+        cv2.fillPoly(out, [np.round(self.region).astype(np.int32)], 1)
+        return out.astype(bool)
 
     def likelihood(self, colours: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """p(x) of eq. 3.1 for colours (..., 3) RGB 0–255; the shape without the last axis."""
-        x = np.asarray(colours, dtype=np.float64)
-        flat = x.reshape(-1, 3)
+        """p(x) of eq. 3.1 for colours (..., 3) RGB 0–255; the shape without the last axis.
+
+        Each Mahalanobis form is one ``cv2.transform`` by the Cholesky factor of Σ_k⁻¹ (an
+        affine map of the colours, in float32): numpy's (n, 3) @ (3, 3) product took 750 ms
+        for a 640x480 image here, this takes about 10 ms a component.
+        """
+        x = np.asarray(colours, dtype=np.float32)
+        flat = np.ascontiguousarray(x.reshape(-1, 1, 3))
         inv = np.linalg.inv(self.covariances)  # (K, 3, 3)
         det = np.linalg.det(self.covariances)  # (K,)
         norm = self.weights / np.sqrt((2 * np.pi) ** 3 * det)  # (K,)
-        total = np.zeros(len(flat))
+        total = np.zeros(len(flat), dtype=np.float64)
         for j in range(len(self.weights)):  # K = 3: a loop over components, not pixels
-            d = flat - self.means[j]
-            m = np.einsum("ni,ij,nj->n", d, inv[j], d)
-            total += norm[j] * np.exp(-0.5 * m)
+            u = np.linalg.cholesky(inv[j]).T  # Σ⁻¹ = Uᵀ U, so (x-μ)ᵀ Σ⁻¹ (x-μ) = |U(x-μ)|²
+            affine = np.hstack([u, -(u @ self.means[j])[:, None]]).astype(np.float32)
+            d = cv2.transform(flat, affine).reshape(-1, 3)
+            m = cv2.multiply(d, d).sum(axis=1)
+            total += norm[j] * np.exp(-0.5 * m.astype(np.float64))
         out: npt.NDArray[np.float64] = total.reshape(x.shape[:-1])
         return out
 
     def trimap(self, image: Image) -> npt.NDArray[np.uint8]:
         """(H, W) labels of eq. 3.5: TRIMAP_FOREGROUND where p(x) < P_F, TRIMAP_BACKGROUND
-        where p(x) > P_B, TRIMAP_UNKNOWN between."""
-        p = self.likelihood(_rgb(image))
-        out = np.full(p.shape, TRIMAP_UNKNOWN, dtype=np.uint8)
-        out[p < self.p_foreground] = TRIMAP_FOREGROUND
-        out[p > self.p_background] = TRIMAP_BACKGROUND
+        where p(x) > P_B, TRIMAP_UNKNOWN between; TRIMAP_BACKGROUND outside the region's
+        bounding box."""
+        img = _rgb(image)
+        h, w = img.shape[:2]
+        out = np.full((h, w), TRIMAP_BACKGROUND, dtype=np.uint8)
+        # Only the table region's bounding box is scored; beyond it nothing is garment.
+        if self.region is None:
+            x0, y0, x1, y1 = 0, 0, w, h
+        else:
+            x0, y0 = np.clip(np.floor(self.region.min(axis=0)).astype(int), 0, [w, h])
+            x1, y1 = np.clip(np.ceil(self.region.max(axis=0)).astype(int) + 1, 0, [w, h])
+        p = self.likelihood(img[y0:y1, x0:x1])
+        box = np.full(p.shape, TRIMAP_UNKNOWN, dtype=np.uint8)
+        box[p < self.p_foreground] = TRIMAP_FOREGROUND
+        box[p > self.p_background] = TRIMAP_BACKGROUND
+        out[y0:y1, x0:x1] = box
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -129,7 +161,8 @@ class BackgroundModel:
         return {"format": "foldcell-background/1", "components": len(self.weights),
                 "weights": self.weights.tolist(), "means": self.means.tolist(),
                 "covariances": self.covariances.tolist(),
-                "p_foreground": self.p_foreground, "p_background": self.p_background}
+                "p_foreground": self.p_foreground, "p_background": self.p_background,
+                "region": None if self.region is None else np.round(self.region, 1).tolist()}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> BackgroundModel:
@@ -141,6 +174,8 @@ class BackgroundModel:
             means = np.asarray(data["means"], dtype=np.float64)
             covs = np.asarray(data["covariances"], dtype=np.float64)
             p_f, p_b = float(data["p_foreground"]), float(data["p_background"])
+            region = (None if data.get("region") is None
+                      else np.asarray(data["region"], dtype=np.float64))
         except (KeyError, TypeError, ValueError) as exc:
             raise InvalidInput(f"background model: bad or missing field ({exc})") from exc
         k = len(weights)
@@ -151,7 +186,24 @@ class BackgroundModel:
             raise InvalidInput("background model: a covariance is not positive definite")
         if not 0 <= p_f <= p_b:
             raise InvalidInput("background model: thresholds must satisfy 0 <= P_F <= P_B")
-        return cls(weights, means, covs, p_f, p_b)
+        if region is not None and (region.ndim != 2 or region.shape[1] != 2
+                                   or len(region) < 3 or not np.all(np.isfinite(region))):
+            raise InvalidInput("background model: region must be a polygon of (x, y) pixels")
+        return cls(weights, means, covs, p_f, p_b, region)
+
+
+def table_region(background: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
+    """The table's outline from (H, W) pixels known to be table: the convex hull of their
+    largest connected part, (R, 2) pixels. Garments lie inside the hull; what the camera
+    sees beyond the table's edges is outside it."""
+    m = np.asarray(background).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if count < 2:
+        raise InvalidInput("no table pixels to outline")
+    biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    ys, xs = np.nonzero(labels == biggest)
+    hull = cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32))
+    return np.asarray(hull[:, 0, :], dtype=np.float64)
 
 
 def _ml_covariance(d: Colours) -> npt.NDArray[np.float64]:

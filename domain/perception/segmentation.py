@@ -6,10 +6,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from domain.errors import PerceptionFailed
+from domain.errors import InvalidInput, PerceptionFailed
 from domain.perception.background import (
     TRIMAP_BACKGROUND,
     TRIMAP_FOREGROUND,
+    TRIMAP_UNKNOWN,
     BackgroundModel,
     Image,
 )
@@ -19,11 +20,16 @@ Mask = npt.NDArray[np.bool_]
 
 GRABCUT_ITERATIONS = 3  # thesis §3.1
 ROI_MARGIN_PX = 24
-_SPECKLE_PX = 3  # foreground samples smaller than this (table pixels below P_F) seed no ROI
+GRABCUT_SCALE = 2
+"""GrabCut runs at half resolution, the boundary is refined at full (see ``segment``)."""
+_ROI_PART = 0.1  # foreground parts under this share of the largest do not widen the ROI
+SEED_OPENING_PX = 9
+"""Foreground samples thinner than this are not seeds (2.4 cm on the simulated table; a
+sleeve is 8 cm or more)."""
 
 
 def segment(image: Image, model: BackgroundModel, *,
-            iterations: int = GRABCUT_ITERATIONS) -> Mask:
+            iterations: int = GRABCUT_ITERATIONS, scale: int = GRABCUT_SCALE) -> Mask:
     """The garment mask of a top-view RGB ``image`` (H, W, 3) on the modelled table.
 
     The trimap of eq. 3.5 initialises ``cv2.grabCut`` (``GC_INIT_WITH_MASK``), run for
@@ -31,18 +37,33 @@ def segment(image: Image, model: BackgroundModel, *,
     probable foreground, the unknown label probable background. GrabCut runs only on the
     bounding box of the foreground samples plus a margin, where the garment must lie; the
     rest is background. (A departure from the thesis for speed: GrabCut on a full 640x480
-    frame took 248 ms for 3 iterations.) Raises ``PerceptionFailed`` when no pixel looks
-    like anything but the table.
+    frame took 248 ms for 3 iterations.) With ``scale`` > 1 GrabCut runs on the region
+    shrunk ``scale`` times, and the boundary is refined at full resolution: the pixels
+    within ``scale`` px of it take the label whose GrabCut colour model (the two 5-component
+    GMMs it returns) explains them better. ``scale=1`` is GrabCut at full resolution.
+    Raises ``PerceptionFailed`` when no pixel looks like anything but the table.
     """
+    if scale < 1:
+        raise InvalidInput(f"the GrabCut scale must be at least 1, not {scale}")
     trimap = model.trimap(image)
+    table = model.region_mask(trimap.shape)
+    trimap[~table] = TRIMAP_BACKGROUND
     seeds = trimap == TRIMAP_FOREGROUND
-    # 3 % of the table falls below P_F by design; an opening keeps those specks from
-    # stretching the region of interest over the whole table.
-    kernel = np.ones((_SPECKLE_PX, _SPECKLE_PX), np.uint8)
-    solid = cv2.morphologyEx(seeds.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
-    if not solid.any():
+    # 3 % of the table falls below P_F by design: specks, and the dark joints between
+    # planks as bands up to 6 px wide. An opening keeps them from seeding the garment
+    # (they become "unknown", which GrabCut then gives to the table) and from stretching
+    # the region of interest over the whole table.
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (SEED_OPENING_PX, SEED_OPENING_PX))
+    solid = cv2.morphologyEx(seeds.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+    trimap[seeds & (solid == 0)] = TRIMAP_UNKNOWN
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(solid, connectivity=8)
+    if count < 2:
         raise PerceptionFailed("no garment found: nothing in the image differs from the table")
-    ys, xs = np.nonzero(solid)
+    # The region of interest bounds the large foreground parts: a garment's, which may come
+    # in pieces where it looks like the table, not the small blobs of a gripper at the edge.
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    big = 1 + np.nonzero(areas >= _ROI_PART * areas.max())[0]
+    ys, xs = np.nonzero(np.isin(labels, big))
     h, w = trimap.shape
     y0, y1 = max(int(ys.min()) - ROI_MARGIN_PX, 0), min(int(ys.max()) + ROI_MARGIN_PX + 1, h)
     x0, x1 = max(int(xs.min()) - ROI_MARGIN_PX, 0), min(int(xs.max()) + ROI_MARGIN_PX + 1, w)
@@ -51,13 +72,58 @@ def segment(image: Image, model: BackgroundModel, *,
     gc[crop == TRIMAP_BACKGROUND] = cv2.GC_BGD
     gc[crop == TRIMAP_FOREGROUND] = cv2.GC_PR_FGD
     bgr = np.ascontiguousarray(np.asarray(image)[y0:y1, x0:x1, ::-1])
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    try:
-        cv2.grabCut(bgr, gc, (0, 0, 0, 0), bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
-    except cv2.error as exc:  # e.g. no background sample inside the region
-        raise PerceptionFailed(f"GrabCut could not separate the garment: {exc}") from exc
     mask = np.zeros((h, w), dtype=bool)
-    mask[y0:y1, x0:x1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    mask[y0:y1, x0:x1] = _grabcut(bgr, gc, iterations, scale)
     if not mask.any():
         raise PerceptionFailed("no garment found: GrabCut left no foreground")
     return mask
+
+
+def _grabcut(bgr: npt.NDArray[np.uint8], gc: npt.NDArray[np.uint8], iterations: int,
+             scale: int) -> Mask:
+    """GrabCut of the region ``bgr`` from labels ``gc``, at 1/``scale`` resolution with the
+    boundary refined at full resolution; the foreground mask of the region."""
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    h, w = gc.shape
+    small_bgr: npt.NDArray[np.uint8] = bgr
+    small_gc: npt.NDArray[np.uint8] = gc
+    if scale > 1:
+        size = (max(w // scale, 1), max(h // scale, 1))
+        small_bgr = np.asarray(cv2.resize(bgr, size, interpolation=cv2.INTER_AREA), np.uint8)
+        small_gc = np.asarray(cv2.resize(gc, size, interpolation=cv2.INTER_NEAREST), np.uint8)
+    # GrabCut seeds its colour models by k-means from OpenCV's global generator: seeded
+    # here, a frame's mask no longer depends on what the process segmented before.
+    cv2.setRNGSeed(0)
+    try:
+        cv2.grabCut(small_bgr, small_gc, (0, 0, 0, 0), bgd, fgd, iterations,
+                    cv2.GC_INIT_WITH_MASK)
+    except cv2.error as exc:  # e.g. no background sample inside the region
+        raise PerceptionFailed(f"GrabCut could not separate the garment: {exc}") from exc
+    fg = ((small_gc == cv2.GC_FGD) | (small_gc == cv2.GC_PR_FGD)).astype(np.uint8)
+    if scale == 1:
+        return np.asarray(fg, dtype=bool)
+    up = cv2.resize(fg, (w, h), interpolation=cv2.INTER_NEAREST)
+    kernel = np.ones((2 * scale + 1, 2 * scale + 1), np.uint8)
+    band = (cv2.dilate(up, kernel) != cv2.erode(up, kernel)) & (gc != cv2.GC_BGD)
+    colours = bgr[band].astype(np.float64)
+    up[band] = _gmm_density(fgd, colours) > _gmm_density(bgd, colours)
+    return np.asarray(up, dtype=bool)
+
+
+def _gmm_density(model: npt.NDArray[np.float64],
+                 colours: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The density of GrabCut's colour GMM (OpenCV's 1x65 layout: 5 weights, 5 BGR means,
+    5 row-major 3x3 covariances) at ``colours`` (n, 3) BGR."""
+    flat = model.ravel()
+    weights, means = flat[:5], flat[5:20].reshape(5, 3)
+    covs = flat[20:65].reshape(5, 3, 3) + 1e-6 * np.eye(3)
+    out = np.zeros(len(colours))
+    for k in range(5):
+        if weights[k] <= 0:
+            continue
+        d = colours - means[k]
+        inv = np.linalg.inv(covs[k])
+        m = np.einsum("ni,ij,nj->n", d, inv, d)
+        out += weights[k] * np.exp(-0.5 * m) / np.sqrt((2 * np.pi) ** 3
+                                                        * np.linalg.det(covs[k]))
+    return out

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.settings import load_settings
-from app.sim_tools import dataset, snapshot
+from app.sim_tools import dataset, mix_order, parse_mix, snapshot
 from domain.errors import InvalidInput
 from domain.garments import LANDMARKS, GarmentCategory
 from domain.jobs import Scenario
@@ -50,12 +50,31 @@ def test_a_hanging_sample_has_depth_views_around_the_wrist(settings, tmp_path):
         assert np.array(view["camera_to_world"]).shape == (4, 4)
 
 
-def test_empty_table_images_show_no_garment(settings, tmp_path):
+def test_empty_table_images_show_no_garment_and_mask_the_table(settings, tmp_path):
     [meta_path] = dataset(settings, Scenario.SPREAD, 1, 0, tmp_path, empty_table=True)
     meta = json.loads(meta_path.read_text())
     assert meta["scenario"] == "empty-table"
-    assert "mask" not in meta
+    assert "category" not in meta
+    assert meta["mask_holds"] == "table"
+    table = cv2.imread(str(tmp_path / meta["mask"]), cv2.IMREAD_GRAYSCALE) > 0
+    # The top camera sees the table in the middle and beyond it at the far edge.
+    assert table[240, 320]
+    assert not table[5, 320]
     assert (tmp_path / meta["rgb"]).is_file()
+    manifest = json.loads((tmp_path / "dataset.json").read_text())
+    assert manifest["made_by"] == "foldcell sim dataset --scenario spread --count 1 --seed 0 --empty-table"
+
+
+def test_a_mix_makes_the_asked_counts_in_a_seeded_order(settings, tmp_path):
+    written = dataset(settings, Scenario.SPREAD, 3, 5, tmp_path,
+                      mix={"towel": 2, "shorts": 1})
+    categories = [json.loads(p.read_text())["category"] for p in written]
+    assert sorted(categories) == ["shorts", "towel", "towel"]
+    assert categories == mix_order({"towel": 2, "shorts": 1}, 5)
+    with pytest.raises(InvalidInput, match="makes 3 samples but --count is 2"):
+        dataset(settings, Scenario.SPREAD, 2, 5, tmp_path, mix={"towel": 2, "shorts": 1})
+    with pytest.raises(InvalidInput, match="CATEGORY=COUNT"):
+        parse_mix("towel=2,socks=1")
 
 
 def test_a_snapshot_is_a_picture_and_bad_requests_are_clear_errors(settings, tmp_path):

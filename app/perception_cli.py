@@ -1,0 +1,217 @@
+"""``foldcell background|models|perceive|eval``: the spread-garment perception from the shell.
+
+``perceive spread`` is a contract other tools rely on: with ``--json`` stdout holds one
+object; exit 2 means an unreadable image or background file, 3 no garment found.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+EXIT_UNREADABLE = 2
+EXIT_NO_GARMENT = 3
+EXIT_INVALID = 1
+
+console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
+
+background_cli = typer.Typer(help="The table's background colour model (thesis §3.1).",
+                             no_args_is_help=True)
+models_cli = typer.Typer(help="The polygonal garment models (thesis §3.3).",
+                         no_args_is_help=True)
+perceive_cli = typer.Typer(help="Run the perception on an image.", no_args_is_help=True)
+eval_cli = typer.Typer(help="Evaluate the perception on a labelled dataset.",
+                       no_args_is_help=True)
+
+MethodOpt = Annotated[str, typer.Option(help="global (Alg. 2) or local (Alg. 1).")]
+
+
+def _fail(exc: Exception) -> typer.Exit:
+    """Print a domain error and choose the exit code of the contract."""
+    from domain.errors import FoldcellError, PerceptionFailed, UnreadableFile
+
+    if isinstance(exc, FoldcellError):
+        err_console.print(Text.assemble((exc.code, "bold red"), " ", exc.message))
+        if isinstance(exc, UnreadableFile):
+            return typer.Exit(EXIT_UNREADABLE)
+        if isinstance(exc, PerceptionFailed):
+            return typer.Exit(EXIT_NO_GARMENT)
+        return typer.Exit(EXIT_INVALID)
+    raise exc
+
+
+@background_cli.command("learn")
+def background_learn(
+    images: Annotated[list[Path], typer.Argument(help="Images of the empty table, or "
+                                                 "images with --mask.")],
+    out: Annotated[Path, typer.Option(help="Model file to write (JSON).")],
+    mask: Annotated[list[Path] | None, typer.Option(
+        help="Background pixels (non-zero): one mask for all images or one per image.")]
+    = None,
+    components: Annotated[int, typer.Option(help="K, the GMM's components (3 for wood).")]
+    = 3,
+) -> None:
+    """Learn the background GMM and trimap thresholds from table pixels (thesis §3.1)."""
+    from app.perception_files import background_provenance, learn_background, save_json
+
+    try:
+        model = learn_background(images, mask or [], components)
+    except Exception as exc:
+        raise _fail(exc) from None
+    data = model.to_dict()
+    data["provenance"] = background_provenance(images, mask or [], components)
+    save_json(data, out)
+    console.print(f"background model of {components} components in {out}", highlight=False)
+
+
+@models_cli.command("learn")
+def models_learn(
+    dataset: Annotated[Path, typer.Option(help="Folder of annotated samples "
+                                          "(foldcell sim dataset --scenario spread).")],
+    out: Annotated[Path, typer.Option(help="Models file to write (JSON).")],
+    per_category: Annotated[int, typer.Option(help="Samples per category (thesis: 20).")]
+    = 20,
+) -> None:
+    """Learn the five polygonal models: a normal per inner angle and relative edge length."""
+    from app.perception_files import learn_models, write_models
+
+    try:
+        models, provenance = learn_models(dataset, per_category)
+    except Exception as exc:
+        raise _fail(exc) from None
+    write_models(models, provenance, out)
+    table = Table("category", "vertices", "samples")
+    for cat, model in models.items():
+        table.add_row(cat, str(model.size), str(len(provenance["samples"][cat])))
+    console.print(table)
+    console.print(f"models in {out}", highlight=False)
+
+
+@perceive_cli.command("spread")
+def perceive_spread_cmd(
+    image: Annotated[Path, typer.Argument(help="Top-view RGB image of a spread garment.")],
+    background: Annotated[Path | None, typer.Option(
+        help="Background model file (JSON), or an image of the empty table. Default: the "
+             "model of the simulated table.")] = None,
+    category: Annotated[str | None, typer.Option(
+        help="towel, shorts, pants, tshirt or shirt; default: fit all, keep the best.")]
+    = None,
+    method: MethodOpt = "global",
+    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
+    = None,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
+    = False,
+) -> None:
+    """Find the garment's landmarks: segment, simplify the contour, match the model (ch. 3)."""
+    from app.perception_files import load_background, load_models, read_rgb
+    from domain.errors import InvalidInput
+    from domain.perception.spread_pose import perceive_spread
+
+    try:
+        if method not in ("global", "local"):
+            raise InvalidInput(f"no matching method {method!r}: global or local")
+        rgb = read_rgb(image)
+        bg = load_background(background)
+        pose = perceive_spread(rgb, bg, load_models(models), category=category,
+                               method=method)  # type: ignore[arg-type]
+    except Exception as exc:
+        raise _fail(exc) from None
+    fit = pose.fit
+    result: dict[str, Any] = {
+        "category": fit.category, "method": fit.method, "cost": round(fit.cost, 4),
+        "landmarks": [{"name": n, "x": round(x, 2), "y": round(y, 2)}
+                      for n, (x, y) in fit.landmarks.items()],
+        "polygon": [[round(float(x), 2), round(float(y), 2)] for x, y in fit.simplified],
+        "timings_ms": {k: round(v, 2) for k, v in pose.timings_ms.items()},
+    }
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table("landmark", "x (px)", "y (px)", title=f"{fit.category} ({fit.method} "
+                  f"matching, cost {fit.cost:.2f})")
+    for lm in result["landmarks"]:
+        table.add_row(lm["name"], f"{lm['x']:.1f}", f"{lm['y']:.1f}")
+    console.print(table)
+    console.print(" ".join(f"{k} {v:.1f} ms" for k, v in pose.timings_ms.items()),
+                  highlight=False)
+
+
+@eval_cli.command("spread")
+def eval_spread_cmd(
+    dataset: Annotated[Path, typer.Option(help="Folder of annotated spread samples.")],
+    method: Annotated[str, typer.Option(help="local, global or both.")] = "both",
+    background: Annotated[Path | None, typer.Option(
+        help="Background model file or empty-table image; default: the simulated table's.")]
+    = None,
+    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
+    = None,
+    histogram: Annotated[Path | None, typer.Option(
+        help="Where to write the displacement histogram PNG (Fig. 3.11); default: "
+             "spread_displacements.png here.")] = None,
+    limit: Annotated[int | None, typer.Option(help="Only the first N samples.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
+    = False,
+) -> None:
+    """The analogue of thesis Table 3.1 and Fig. 3.11 on a labelled dataset."""
+    from app.perception_files import load_background, load_models
+    from app.spread_eval import evaluate, histogram_png, report_table
+
+    methods = ["local", "global"] if method == "both" else [method]
+    try:
+        if any(m not in ("local", "global") for m in methods):
+            from domain.errors import InvalidInput
+
+            raise InvalidInput(f"no method {method!r}: local, global or both")
+        report = evaluate(dataset, load_background(background), load_models(models),
+                          methods, limit=limit)  # type: ignore[arg-type]
+    except Exception as exc:
+        raise _fail(exc) from None
+    out = histogram or Path("spread_displacements.png")
+    try:
+        histogram_png(report, out)
+    except OSError as exc:
+        err_console.print(f"cannot write {out}: {exc}")
+    else:
+        report["histogram"] = str(out)
+    if as_json:
+        print(json.dumps(report))
+        return
+    for table in report_table(report):
+        console.print(table)
+    console.print(f"histogram: {out}", highlight=False)
+
+
+@eval_cli.command("ctu")
+def eval_ctu_cmd(
+    data: Annotated[Path, typer.Option(help="The CTU sample folder (cloA*.yaml, cloC*.png).")]
+    = Path("../shared/data/ctu_spread_garments"),
+    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
+    = None,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
+    = False,
+) -> None:
+    """The pixel error per landmark on the real CTU spread garments (flat and wrinkled)."""
+    from app.ctu_eval import evaluate_ctu
+    from app.perception_files import load_models
+
+    try:
+        rows = evaluate_ctu(data, load_models(models))
+    except Exception as exc:
+        raise _fail(exc) from None
+    if as_json:
+        print(json.dumps({"data": str(data), "images": rows}))
+        return
+    for row in rows:
+        table = Table("landmark", "error (px)", title=f"{row['image']}: {row['shape']} "
+                      f"{row['type']}, {row['model']} model, {row['size'][0]}x{row['size'][1]}")
+        for name, err in row["errors_px"].items():
+            table.add_row(name, f"{err:.1f}")
+        table.add_row("largest", f"{row['max_px']:.1f}")
+        console.print(table)

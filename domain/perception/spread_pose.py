@@ -1,0 +1,152 @@
+"""The pose of a spread garment from one top-view RGB image (thesis ch. 3, §3.1–3.6).
+
+segment (background GMM + GrabCut) → outer contour → optimal polygon of N = M + 10 points
+→ model matching (global Alg. 2 or local Alg. 1). When the category is not given every
+model is fitted and the one of least cost wins.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from domain.errors import InvalidInput
+from domain.frames import Intrinsics, Transform
+from domain.perception.background import BackgroundModel, Image
+from domain.perception.contour import Contour, Mask, garment_contour
+from domain.perception.matching import Method, match
+from domain.perception.polygon_model import Polygon, PolygonalModel
+from domain.perception.segmentation import segment
+from domain.perception.simplify import simplify_closed
+
+EXTRA_POINTS = 10
+"""N = M + 10 simplified contour points (thesis §3.9)."""
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """One model matched to one contour: the total cost and the fitted vertices."""
+
+    category: str
+    method: str
+    cost: float
+    names: tuple[str, ...]
+    polygon: Polygon
+    """(M, 2) px: the contour points mapped to the model's vertices, in vertex order."""
+    simplified: Polygon
+    """(N, 2) px: the simplified contour that was matched."""
+
+    @property
+    def landmarks(self) -> dict[str, tuple[float, float]]:
+        """Vertex name → (x, y) pixel."""
+        return {n: (float(x), float(y)) for n, (x, y) in zip(self.names, self.polygon,
+                                                             strict=True)}
+
+
+@dataclass(frozen=True)
+class SpreadPose:
+    """The perceived pose: the best fit, the mask and contour it came from, and timings."""
+
+    fit: ModelFit
+    mask: Mask
+    contour: Contour
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    fits: tuple[ModelFit, ...] = ()
+    """Every model tried, best first (one when the category was given)."""
+
+    def landmarks_world(self, intrinsics: Intrinsics, camera_to_world: Transform,
+                        table_z: float = 0.0) -> dict[str, tuple[float, float, float]]:
+        """Vertex name → (x, y, z) world metres on the table plane z = ``table_z``."""
+        xyz = pixels_to_table(self.fit.polygon, intrinsics, camera_to_world, table_z)
+        return {n: (float(p[0]), float(p[1]), float(p[2]))
+                for n, p in zip(self.fit.names, xyz, strict=True)}
+
+
+def fit_contour(contour: Contour, model: PolygonalModel, method: Method = "global",
+                simplified: Polygon | None = None) -> ModelFit:
+    """Simplify ``contour`` to N = M + 10 points (§3.2) unless ``simplified`` is given, and
+    match ``model`` to it (§3.5–3.6)."""
+    n = model.size + EXTRA_POINTS
+    if simplified is None:
+        if len(contour) < n:
+            raise InvalidInput(f"a contour of {len(contour)} points is too short for the "
+                               f"{model.category} model")
+        _, simplified = simplify_closed(contour, n)
+    m = match(simplified, model, method)
+    return ModelFit(model.category, method, m.cost, model.names, simplified[m.indices],
+                    simplified)
+
+
+def simplified_contours(contour: Contour, models: Iterable[PolygonalModel],
+                        known: Mapping[int, Polygon] | None = None) -> dict[int, Polygon]:
+    """The optimal polygon of N = M + 10 points for every N that ``models`` need (shorts and
+    pants, T-shirts and shirts share theirs), reusing those already ``known``."""
+    out = dict(known or {})
+    for model in models:
+        n = model.size + EXTRA_POINTS
+        if n not in out:
+            if len(contour) < n:
+                raise InvalidInput(f"the garment's contour has only {len(contour)} points")
+            out[n] = simplify_closed(contour, n)[1]
+    return out
+
+
+def fit_models(contour: Contour, models: Iterable[PolygonalModel], method: Method = "global",
+               simplified: Mapping[int, Polygon] | None = None) -> tuple[ModelFit, ...]:
+    """Every model fitted to ``contour``, least cost first (thesis §3.9: the category)."""
+    chosen = list(models)
+    polys = simplified_contours(contour, chosen, simplified)
+    return tuple(sorted((fit_contour(contour, m, method, polys[m.size + EXTRA_POINTS])
+                         for m in chosen), key=lambda f: f.cost))
+
+
+def perceive_spread(image: Image, background: BackgroundModel,
+                    models: Mapping[str, PolygonalModel], *, category: str | None = None,
+                    method: Method = "global") -> SpreadPose:
+    """The pose of the garment spread on the table in ``image`` (H, W, 3 RGB).
+
+    Raises ``PerceptionFailed`` when no garment is found and ``InvalidInput`` for an unknown
+    category or method.
+    """
+    if category is not None and category not in models:
+        raise InvalidInput(f"no model for category {category!r}: "
+                           f"{', '.join(sorted(models))}")
+    chosen = [models[category]] if category is not None else list(models.values())
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    mask = segment(image, background)
+    t1 = time.perf_counter()
+    contour = garment_contour(mask)
+    t2 = time.perf_counter()
+    simplified = simplified_contours(contour, chosen)
+    t3 = time.perf_counter()
+    fits = fit_models(contour, chosen, method, simplified)
+    t4 = time.perf_counter()
+    timings = {"segment": (t1 - t0) * 1e3, "contour": (t2 - t1) * 1e3,
+               "simplify": (t3 - t2) * 1e3, "match": (t4 - t3) * 1e3,
+               "total": (t4 - t0) * 1e3}
+    return SpreadPose(fits[0], mask, contour, timings, fits)
+
+
+def pixels_to_table(points: npt.ArrayLike, intrinsics: Intrinsics, camera_to_world: Transform,
+                    table_z: float = 0.0) -> npt.NDArray[np.float64]:
+    """(K, 2) pixels → (K, 3) world metres where their rays meet the table plane z = table_z.
+
+    The camera looks along +z with x right and y down (ARCHITECTURE "Units and frames").
+    """
+    px = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    k = intrinsics
+    rays = np.stack([(px[:, 0] - k.cx) / k.fx, (px[:, 1] - k.cy) / k.fy,
+                     np.ones(len(px))], axis=1)
+    rot, origin = camera_to_world[:3, :3], camera_to_world[:3, 3]
+    dirs = rays @ rot.T
+    if np.any(np.abs(dirs[:, 2]) < 1e-9):
+        raise InvalidInput("a pixel's ray runs parallel to the table")
+    scale = (table_z - origin[2]) / dirs[:, 2]
+    if np.any(scale <= 0):
+        raise InvalidInput("the table plane lies behind the camera")
+    return np.asarray(origin + scale[:, None] * dirs, dtype=np.float64)
