@@ -62,7 +62,8 @@ def test_empty_table_images_show_no_garment_and_mask_the_table(settings, tmp_pat
     assert not table[5, 320]
     assert (tmp_path / meta["rgb"]).is_file()
     manifest = json.loads((tmp_path / "dataset.json").read_text())
-    assert manifest["made_by"] == "foldcell sim dataset --scenario spread --count 1 --seed 0 --empty-table"
+    assert manifest["made_by"] == ("foldcell sim dataset --scenario spread --count 1 --seed 0 "
+                                   "--empty-table")
 
 
 def test_a_mix_makes_the_asked_counts_in_a_seeded_order(settings, tmp_path):
