@@ -116,7 +116,10 @@ def tshirt_landmarks(xy: npt.NDArray[np.float64]) -> dict[str, int]:
     the shirt's right at -x; returns name -> index into ``xy``, in LANDMARKS order.
 
     Sleeve ends (outer): the leftmost and rightmost points. Shoulders: the highest point on
-    each side of x = 0 (where the neckline meets the shoulder seam). Bottom corners: the
+    each side of x = 0 (where the neckline meets the shoulder seam; the sampled outlines put
+    them at the shoulder point, as the CTU annotations do, but this mesh's shoulder seam
+    bends too little for the farthest-from-chord rule to find it symmetrically). Bottom
+    corners: the
     extremes of -x - y and x - y. Armpits: the points of the side between bottom corner and
     sleeve end farthest inside the chord joining them; sleeve ends (inner): the points between
     armpit and outer sleeve end farthest outside that chord.

@@ -280,11 +280,14 @@ def _draw_top(ranges: dict[str, Range], rng: np.random.Generator) -> _Built | No
         ("right-armpit", right["armpit"]),
         ("right-sleeve-inner", right["sleeve-inner"]),
         ("right-sleeve-outer", right["sleeve-outer"]),
-        (None, right["shoulder-point"]),
-        ("right-shoulder", right["shoulder"]),
+        # The shoulder landmark is the shoulder point, where the sleeve meets the shoulder
+        # seam, as in the CTU annotations (which mark the neckline apart); the thesis's
+        # models have no neckline vertex, so their shoulder edge spans the neck.
+        ("right-shoulder", right["shoulder-point"]),
+        (None, right["shoulder"]),
         *neckline,
-        ("left-shoulder", mirrored("shoulder")),
-        (None, mirrored("shoulder-point")),
+        (None, mirrored("shoulder")),
+        ("left-shoulder", mirrored("shoulder-point")),
         ("left-sleeve-outer", mirrored("sleeve-outer")),
         ("left-sleeve-inner", mirrored("sleeve-inner")),
         ("left-armpit", mirrored("armpit")),

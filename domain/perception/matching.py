@@ -144,8 +144,10 @@ def match_local(c: Costs) -> Match:
 def _layout(n: int) -> tuple[npt.NDArray[np.int64], ...]:
     """Index tables for ordered positions 0 ≤ i < j < k < n of an unrolled contour.
 
-    ``pair`` (n, n) numbers the pairs j < k; the triples are sorted by pair (j, k) with
-    j ≥ 1 and, within one, by i, so that ``starts`` opens each pair's run of triples.
+    ``pair`` (n, n) numbers the pairs j < k. Position 0 holds v_1, so from T^2 on only
+    states with 1 ≤ i can be finite: the triples are those with 1 ≤ i < j < k, sorted by
+    their pair (j, k) (j ≥ 2) and within one by i; ``starts`` opens each pair's run and
+    ``inner`` names the pairs they reduce onto.
     """
     pair = np.full((n, n), -1, dtype=np.int64)
     jj, kk = np.triu_indices(n, k=1)
@@ -154,17 +156,18 @@ def _layout(n: int) -> tuple[npt.NDArray[np.int64], ...]:
     tj: list[int] = []
     tk: list[int] = []
     starts: list[int] = []
+    inner: list[int] = []
     for j, k in zip(jj.tolist(), kk.tolist(), strict=True):
-        if j == 0:
+        if j < 2:
             continue
         starts.append(len(ti))
-        for i in range(j):
+        inner.append(int(pair[j, k]))
+        for i in range(1, j):
             ti.append(i)
             tj.append(j)
             tk.append(k)
-    inner = pair[jj[jj >= 1], kk[jj >= 1]]  # the pairs that the triples reduce onto
     return (pair, jj, kk, np.array(ti), np.array(tj), np.array(tk), np.array(starts),
-            inner)
+            np.array(inner))
 
 
 def match_global(c: Costs) -> Match:
@@ -202,9 +205,9 @@ def match_global(c: Costs) -> Match:
     table = np.where((jj >= 1)[None, None, :] & (kk[None, None, :] <= r[None, :, None]),
                      first, np.inf)
     tri_pair = pair[ti, tj]  # the (i, j) state each triple extends
+    nxt = np.full((n, len(r), npairs), np.inf)  # states outside ``inner`` stay infinite
     for m in range(2, m_count - 1):
         ext = table[:, :, tri_pair] + v_tri[m][:, None, :]  # (B, R, T)
-        nxt = np.full((n, len(r), npairs), np.inf)
         nxt[:, :, inner] = np.minimum.reduceat(ext, starts, axis=2)
         table = nxt + (e_pair[:, :, m] + s_pair)[:, None, :]
     # Close the cycle: v_M at r, v_{M-1} at i < r, then v_1 at 0.

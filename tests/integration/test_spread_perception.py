@@ -29,12 +29,6 @@ def _rasterised(category: GarmentCategory, seed: int) -> tuple[np.ndarray, np.nd
     return mask.astype(bool), landmarks
 
 
-# The shoulders are where the neckline's curve leaves the shoulder seam at 135–165°: no
-# distinct corner, and the optimal 20-gon need not put a vertex there (thesis §3.9 finds
-# them the least accurate landmarks, 20–40 mm, and plans no fold from them).
-TOLERANCE_MM = {"right-shoulder": 10.0, "left-shoulder": 10.0}
-
-
 @pytest.mark.parametrize("category", list(GarmentCategory))
 def test_each_model_recovers_the_landmarks_of_a_clean_outline(category: GarmentCategory) -> None:
     models = load_models()
@@ -46,7 +40,7 @@ def test_each_model_recovers_the_landmarks_of_a_clean_outline(category: GarmentC
             error_mm = min((np.linalg.norm(fit.polygon - np.roll(truth, k, 0), axis=1)
                             for k in range(4)), key=lambda e: e.mean()) * MM_PER_PX
         errors = dict(zip(fit.names, error_mm.round(1), strict=True))
-        assert all(e <= TOLERANCE_MM.get(n, 5.0) for n, e in errors.items()), errors
+        assert all(e <= 5.0 for e in errors.values()), errors
 
 
 def _reflect(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
