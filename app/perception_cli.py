@@ -31,6 +31,8 @@ eval_cli = typer.Typer(help="Evaluate the perception on a labelled dataset.",
                        no_args_is_help=True)
 
 MethodOpt = Annotated[str, typer.Option(help="global (Alg. 2) or local (Alg. 1).")]
+ModelsOpt = Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
 
 
 def _fail(exc: Exception) -> typer.Exit:
@@ -104,10 +106,8 @@ def perceive_spread_cmd(
         help="towel, shorts, pants, tshirt or shirt; default: fit all, keep the best.")]
     = None,
     method: MethodOpt = "global",
-    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
-    = None,
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
-    = False,
+    models: ModelsOpt = None,
+    as_json: JsonOpt = False,
 ) -> None:
     """Find the garment's landmarks: segment, simplify the contour, match the model (ch. 3)."""
     from app.perception_files import load_background, load_models, read_rgb
@@ -150,14 +150,12 @@ def eval_spread_cmd(
     background: Annotated[Path | None, typer.Option(
         help="Background model file or empty-table image; default: the simulated table's.")]
     = None,
-    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
-    = None,
+    models: ModelsOpt = None,
     histogram: Annotated[Path | None, typer.Option(
         help="Where to write the displacement histogram PNG (Fig. 3.11); default: "
              "spread_displacements.png here.")] = None,
     limit: Annotated[int | None, typer.Option(help="Only the first N samples.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
-    = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """The analogue of thesis Table 3.1 and Fig. 3.11 on a labelled dataset."""
     from app.perception_files import load_background, load_models
@@ -192,10 +190,8 @@ def eval_spread_cmd(
 def eval_ctu_cmd(
     data: Annotated[Path, typer.Option(help="The CTU sample folder (cloA*.yaml, cloC*.png).")]
     = Path("../shared/data/ctu_spread_garments"),
-    models: Annotated[Path | None, typer.Option(help="Models file; default: shipped.")]
-    = None,
-    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
-    = False,
+    models: ModelsOpt = None,
+    as_json: JsonOpt = False,
 ) -> None:
     """The pixel error per landmark on the real CTU spread garments (flat and wrinkled)."""
     from app.ctu_eval import evaluate_ctu

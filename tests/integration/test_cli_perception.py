@@ -19,6 +19,12 @@ from domain.garments import LANDMARKS
 
 runner = CliRunner()
 
+_TURN = np.radians(8.0)
+TOWEL = (np.array([[-85.0, -130.0], [85.0, -130.0], [85.0, 130.0], [-85.0, 130.0]])
+         @ np.array([[np.cos(_TURN), np.sin(_TURN)], [-np.sin(_TURN), np.cos(_TURN)]])
+         + [320.0, 250.0])
+"""A blue towel 170 x 260 px, turned by 8°, corners clockwise as viewed."""
+
 
 def _table(rng: np.random.Generator) -> np.ndarray:
     """A 640x480 BGR wooden-looking table: brown planks with grain noise."""
@@ -34,8 +40,7 @@ def scene(tmp_path: Path) -> dict[str, Path]:
     rng = np.random.default_rng(5)
     empty = _table(rng)
     garment = empty.copy()
-    corners = np.array([[250, 120], [420, 140], [400, 400], [230, 380]], np.int32)
-    cv2.fillPoly(garment, [corners], (200, 90, 40))  # a blue towel, clockwise as viewed
+    cv2.fillPoly(garment, [np.round(TOWEL * 16).astype(np.int32)], (200, 90, 40), shift=4)
     paths = {"empty": tmp_path / "empty.png", "garment": tmp_path / "towel.png",
              "corrupt": tmp_path / "corrupt.png", "model": tmp_path / "table.json"}
     cv2.imwrite(str(paths["empty"]), empty)
@@ -58,8 +63,7 @@ def test_perceive_spread_prints_the_json_contract(scene: dict[str, Path]) -> Non
     assert out["method"] == "global"
     assert [lm["name"] for lm in out["landmarks"]] == list(LANDMARKS["towel"])  # type: ignore[index]
     found = np.array([[lm["x"], lm["y"]] for lm in out["landmarks"]])
-    truth = np.array([[250, 120], [420, 140], [400, 400], [230, 380]], float)
-    error = min(np.linalg.norm(np.roll(truth, k, 0) - found, axis=1).max() for k in range(4))
+    error = min(np.linalg.norm(np.roll(TOWEL, k, 0) - found, axis=1).max() for k in range(4))
     assert error < 4.0  # pixels
     assert len(out["polygon"]) == 14  # N = M + 10
     assert set(out["timings_ms"]) == {"segment", "contour", "simplify", "match", "total"}
