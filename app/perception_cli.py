@@ -155,6 +155,8 @@ def eval_spread_cmd(
         help="Where to write the displacement histogram PNG (Fig. 3.11); default: "
              "spread_displacements.png here.")] = None,
     limit: Annotated[int | None, typer.Option(help="Only the first N samples.")] = None,
+    grabcut_scale: Annotated[int, typer.Option(
+        help="GrabCut's resolution divisor (1: full resolution, the thesis's).")] = 2,
     as_json: JsonOpt = False,
 ) -> None:
     """The analogue of thesis Table 3.1 and Fig. 3.11 on a labelled dataset."""
@@ -168,7 +170,8 @@ def eval_spread_cmd(
 
             raise InvalidInput(f"no method {method!r}: local, global or both")
         report = evaluate(dataset, load_background(background), load_models(models),
-                          methods, limit=limit)  # type: ignore[arg-type]
+                          methods, limit=limit,  # type: ignore[arg-type]
+                          grabcut_scale=grabcut_scale)
     except Exception as exc:
         raise _fail(exc) from None
     out = histogram or Path("spread_displacements.png")

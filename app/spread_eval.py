@@ -28,6 +28,7 @@ from domain.garments import LANDMARKS, GarmentCategory
 from domain.perception.background import BackgroundModel
 from domain.perception.matching import Method
 from domain.perception.polygon_model import PolygonalModel
+from domain.perception.segmentation import GRABCUT_SCALE
 from domain.perception.spread_pose import (
     SpreadPose,
     fit_models,
@@ -58,12 +59,14 @@ def displacements(sample: Sample, fitted: npt.NDArray[np.float64]) -> npt.NDArra
 
 
 def evaluate(folder: Path, background: BackgroundModel, models: dict[str, PolygonalModel],
-             methods: Sequence[Method], *, limit: int | None = None) -> dict[str, Any]:
+             methods: Sequence[Method], *, limit: int | None = None,
+             grabcut_scale: int = GRABCUT_SCALE) -> dict[str, Any]:
     """Run the chain on every sample of ``folder`` by each of ``methods``; the report."""
     todo = list(samples(folder))[:limit]
     if not todo:
         raise PerceptionFailed(f"the dataset {folder} holds no annotated sample")
     report: dict[str, Any] = {"dataset": str(folder), "samples": len(todo),
+                              "grabcut_scale": grabcut_scale,
                               "unit": "mm" if todo[0].intrinsics else "px", "methods": {}}
     images = {s.path: read_rgb(s.rgb) for s in todo}
     for method in methods:
@@ -74,7 +77,8 @@ def evaluate(folder: Path, background: BackgroundModel, models: dict[str, Polygo
         for s in todo:
             try:
                 pose: SpreadPose = perceive_spread(images[s.path], background, models,
-                                                   category=s.category, method=method)
+                                                   category=s.category, method=method,
+                                                   grabcut_scale=grabcut_scale)
                 d: npt.NDArray[np.float64] | None = displacements(s, pose.fit.polygon)
                 for k in STEPS:
                     times[k].append(pose.timings_ms[k])

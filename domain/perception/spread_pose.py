@@ -20,7 +20,7 @@ from domain.perception.background import BackgroundModel, Image
 from domain.perception.contour import Contour, Mask, garment_contour
 from domain.perception.matching import Method, match
 from domain.perception.polygon_model import Polygon, PolygonalModel
-from domain.perception.segmentation import segment
+from domain.perception.segmentation import GRABCUT_SCALE, segment
 from domain.perception.simplify import simplify_closed
 
 EXTRA_POINTS = 10
@@ -106,9 +106,10 @@ def fit_models(contour: Contour, models: Iterable[PolygonalModel], method: Metho
 
 def perceive_spread(image: Image, background: BackgroundModel,
                     models: Mapping[str, PolygonalModel], *, category: str | None = None,
-                    method: Method = "global") -> SpreadPose:
+                    method: Method = "global", grabcut_scale: int = GRABCUT_SCALE) -> SpreadPose:
     """The pose of the garment spread on the table in ``image`` (H, W, 3 RGB).
 
+    ``grabcut_scale`` 1 runs GrabCut at full resolution (see ``segment``).
     Raises ``PerceptionFailed`` when no garment is found and ``InvalidInput`` for an unknown
     category or method.
     """
@@ -118,7 +119,7 @@ def perceive_spread(image: Image, background: BackgroundModel,
     chosen = [models[category]] if category is not None else list(models.values())
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    mask = segment(image, background)
+    mask = segment(image, background, scale=grabcut_scale)
     t1 = time.perf_counter()
     contour = garment_contour(mask)
     t2 = time.perf_counter()
