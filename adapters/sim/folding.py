@@ -69,6 +69,12 @@ from domain.frames import RgbdFrame
 from domain.garments import GarmentCategory
 from domain.geometry import Pose
 from domain.motion import Execution, Trajectory
+from domain.planning.gfold import (
+    PEAK_HEIGHT_M,
+    gfold_waypoints,
+    horizontal_unit,
+    signed_distance,
+)
 
 if TYPE_CHECKING:  # the cell imports the workspace; only the types are needed here
     from adapters.sim.cell import SimCell
@@ -93,8 +99,6 @@ CLOTH_THICKNESS_M = {
 }
 APPROACH_HEIGHT_M = 0.08
 GRASP_HEIGHT_M = 0.01  # the tool centre above the cloth when the gripper closes
-PEAK_HEIGHT_M = 0.2  # the g-fold triangle's height above the axis (thesis)
-WAYPOINT_STEP_M = 0.01
 HINGE_STEPS = 240  # a half-turn of the set-up hinge, 1 s at 1/240 s
 RELEASE_SETTLE_STEPS = 60
 FOLD_TIME_SCALE = 0.5
@@ -103,67 +107,6 @@ about 30 s per fold (thesis §3.9); the simulated fold keeps to 20 s of wall tim
 
 
 # -- geometry ---------------------------------------------------------------------------------
-
-
-def _horizontal_unit(v: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    d = np.asarray(v, dtype=np.float64).copy()
-    d[2] = 0.0
-    n = float(np.linalg.norm(d))
-    if n < 1e-9:
-        raise InvalidInput("a folding axis must have a horizontal direction")
-    out: npt.NDArray[np.float64] = d / n
-    return out
-
-
-def gfold_waypoints(
-    grasp_xyz: npt.ArrayLike,
-    axis_point: npt.ArrayLike,
-    axis_dir: npt.ArrayLike,
-    peak_height_m: float = PEAK_HEIGHT_M,
-    samples: int | None = None,
-    *,
-    end_lift_m: float = 0.0,
-) -> Points3:
-    """The g-fold path of one grasped point: (N, 3) world metres, start and end included.
-
-    A triangle in the vertical plane through ``grasp_xyz`` (3,) perpendicular to the axis
-    (``axis_point`` (3,), horizontal direction ``axis_dir`` (3,)): from the grasp point up to
-    ``peak_height_m`` above the axis, then down to the grasp point mirrored across the axis,
-    raised by ``end_lift_m`` (the cloth's thickness, so the layer is laid onto the one below
-    rather than into it). ``samples`` points uniformly spaced along the path (by length);
-    by default one every centimetre.
-    """
-    g = np.asarray(grasp_xyz, dtype=np.float64)
-    a = np.asarray(axis_point, dtype=np.float64)
-    d = _horizontal_unit(axis_dir)
-    foot = a + float(np.dot(g - a, d)) * d  # the axis point closest to the grasp, in xy
-    foot[2] = a[2]
-    mirrored = 2.0 * foot - g
-    mirrored[2] = g[2] + end_lift_m
-    peak = foot + np.array([0.0, 0.0, peak_height_m])
-    corners = np.stack([g, peak, mirrored])
-    legs = np.linalg.norm(np.diff(corners, axis=0), axis=1)
-    total = float(legs.sum())
-    n = samples if samples is not None else max(2, math.ceil(total / WAYPOINT_STEP_M) + 1)
-    if n < 2:
-        raise InvalidInput("a g-fold path needs at least two samples")
-    s = np.linspace(0.0, total, n)
-    knots = np.concatenate([[0.0], np.cumsum(legs)])
-    # Interpolating each coordinate over arc length samples the polyline uniformly.
-    out: Points3 = np.column_stack([np.interp(s, knots, corners[:, i]) for i in range(3)])
-    return out
-
-
-def signed_distance(xy: npt.ArrayLike, axis_point: npt.ArrayLike,
-                    axis_dir: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """(N,) metres from the axis, in the table plane; positive to the left of ``axis_dir``
-    (seen from above). ``xy``: (N, 2) or (N, 3) world points."""
-    pts = np.asarray(xy, dtype=np.float64)[:, :2]
-    a = np.asarray(axis_point, dtype=np.float64)[:2]
-    d = _horizontal_unit(axis_dir)[:2]
-    rel = pts - a
-    out: npt.NDArray[np.float64] = d[0] * rel[:, 1] - d[1] * rel[:, 0]
-    return out
 
 
 def surface_below(vertices: Points3, triangles: npt.NDArray[np.integer], query: Indices,
@@ -285,7 +228,7 @@ def hinge_fold(world: SimWorld, garment: SimGarment, moving: Indices,
     within 60 steps), so hand them to :func:`stack_layer`, which swaps them for its pins.
     """
     cid = world.cid
-    d = _horizontal_unit(axis_dir)
+    d = horizontal_unit(axis_dir)
     origin = np.asarray(axis_point, dtype=np.float64)
     body = _invisible_static_body(world, origin)
     dist = np.abs(signed_distance(garment.vertices(world)[moving], origin, d))
@@ -311,7 +254,7 @@ def _hinge_dir(moving_xy: npt.ArrayLike, axis_point: npt.ArrayLike,
                axis_dir: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """``axis_dir`` or its opposite: the one with the moving side on its left (d x n = +z
     for n pointing to the moving side, so a positive turn about d lifts that side)."""
-    d = _horizontal_unit(axis_dir)
+    d = horizontal_unit(axis_dir)
     side = float(np.mean(signed_distance(np.asarray(moving_xy), axis_point, d)))
     return d if side > 0 else -d
 
@@ -545,7 +488,7 @@ def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: 
     if len(crossing) == 0:
         raise InvalidInput("the fold axis does not cross the garment")
     mid = 0.5 * (vertices[crossing[:, 0]] + vertices[crossing[:, 1]])
-    along = mid[:, :2] @ _horizontal_unit(axis_dir)[:2]
+    along = mid[:, :2] @ horizontal_unit(axis_dir)[:2]
     return mid[int(np.argmin(along))], mid[int(np.argmax(along))]
 
 

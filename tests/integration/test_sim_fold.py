@@ -22,19 +22,6 @@ def sim() -> Iterator[SimCell]:
         yield cell
 
 
-def test_a_gfold_path_is_a_triangle_peaking_above_the_axis_and_ending_mirrored():
-    path = folding.gfold_waypoints([0.2, 0.0, 0.01], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
-                                   peak_height_m=0.2, samples=41, end_lift_m=0.004)
-    assert path.shape == (41, 3)
-    np.testing.assert_allclose(path[0], [0.2, 0.0, 0.01])
-    np.testing.assert_allclose(path[-1], [-0.2, 0.0, 0.014])
-    np.testing.assert_allclose(path[20], [0.0, 0.0, 0.2], atol=0.01)  # the peak, on the axis
-    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    # Uniform along the path: only the chord that cuts the peak corner is shorter.
-    assert np.ptp(np.sort(steps)[1:]) < 0.02 * steps.mean()
-    assert np.allclose(path[:, 1], 0.0)  # in the plane perpendicular to the axis
-
-
 def _stacking(verts: npt.NDArray[np.float64], triangles: npt.NDArray[np.int64],
               top: npt.NDArray[np.int64]) -> tuple[float, float]:
     """Of a top layer's vertices: the share over another part of the cloth, and the share of

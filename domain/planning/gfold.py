@@ -1,0 +1,119 @@
+"""Gravity-based folds (van den Berg et al. 2011; thesis §3.8, Fig. 3.10).
+
+A grasped point of the cloth moves along a triangle in the vertical plane through it that is
+perpendicular to the folding axis: up to a peak above the axis, then down to its mirror image
+across the axis. The paths of several grasped points are symmetric about the axis and keep
+the hanging part of the cloth immobile. The paths are sampled uniformly in Cartesian space,
+for ``Planner.cartesian``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from domain.errors import InvalidInput
+from domain.geometry import Quaternion
+
+Points3 = npt.NDArray[np.float64]
+"""(N, 3) world metres."""
+
+PEAK_HEIGHT_M = 0.2
+"""The triangle's height above the axis."""
+WAYPOINT_STEP_M = 0.01
+"""The path is sampled every centimetre of its length by default."""
+TOOL_DOWN: Quaternion = (0.7071068, 0.7071068, 0.0, 0.0)
+"""The tool pointing straight down at the table, fingers closing along world x."""
+
+
+def horizontal_unit(v: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """``v`` (3,) projected on the table plane and normalised; ``InvalidInput`` if vertical."""
+    d = np.asarray(v, dtype=np.float64).copy()
+    d[2] = 0.0
+    n = float(np.linalg.norm(d))
+    if n < 1e-9:
+        raise InvalidInput("a folding axis must have a horizontal direction")
+    out: npt.NDArray[np.float64] = d / n
+    return out
+
+
+def signed_distance(xy: npt.ArrayLike, axis_point: npt.ArrayLike,
+                    axis_dir: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """(N,) metres from the axis, in the table plane; positive to the left of ``axis_dir``
+    (seen from above). ``xy``: (N, 2) or (N, 3) world points."""
+    pts = np.asarray(xy, dtype=np.float64)[:, :2]
+    a = np.asarray(axis_point, dtype=np.float64)[:2]
+    d = horizontal_unit(np.append(np.asarray(axis_dir, dtype=np.float64)[:2], 0.0))[:2]
+    rel = pts - a
+    out: npt.NDArray[np.float64] = d[0] * rel[:, 1] - d[1] * rel[:, 0]
+    return out
+
+
+def gfold_waypoints(grasp_xyz: npt.ArrayLike, axis_point: npt.ArrayLike,
+                    axis_dir: npt.ArrayLike, peak_height_m: float = PEAK_HEIGHT_M,
+                    samples: int | None = None, *, end_lift_m: float = 0.0) -> Points3:
+    """The g-fold path of one grasped point: (N, 3) world metres, start and end included
+    (thesis §3.8, Fig. 3.10).
+
+    A triangle in the vertical plane through ``grasp_xyz`` (3,) perpendicular to the axis
+    (``axis_point`` (3,), horizontal direction ``axis_dir`` (3,)): from the grasp point up to
+    ``peak_height_m`` above the axis, then down to the grasp point mirrored across the axis,
+    raised by ``end_lift_m`` (the cloth's thickness, so the layer is laid onto the one below
+    rather than into it). ``samples`` points uniformly spaced along the path (by length);
+    by default one every centimetre.
+    """
+    g = np.asarray(grasp_xyz, dtype=np.float64)
+    a = np.asarray(axis_point, dtype=np.float64)
+    d = horizontal_unit(axis_dir)
+    foot = a + float(np.dot(g - a, d)) * d  # the axis point closest to the grasp, in xy
+    foot[2] = a[2]
+    mirrored = 2.0 * foot - g
+    mirrored[2] = g[2] + end_lift_m
+    peak = foot + np.array([0.0, 0.0, peak_height_m])
+    corners = np.stack([g, peak, mirrored])
+    legs = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    total = float(legs.sum())
+    n = samples if samples is not None else max(2, math.ceil(total / WAYPOINT_STEP_M) + 1)
+    if n < 2:
+        raise InvalidInput("a g-fold path needs at least two samples")
+    s = np.linspace(0.0, total, n)
+    knots = np.concatenate([[0.0], np.cumsum(legs)])
+    # Interpolating each coordinate over arc length samples the polyline uniformly.
+    out: Points3 = np.column_stack([np.interp(s, knots, corners[:, i]) for i in range(3)])
+    return out
+
+
+def approach_orientations(count: int = 5, spread_rad: float = math.radians(60.0),
+                          towards: npt.ArrayLike | None = None) -> list[Quaternion]:
+    """``count`` tool orientations to try at one grasp point (thesis §3.9: several approach
+    directions per point make planning succeed more often): the tool pointing down, turned
+    about the vertical by yaws spread evenly over ±``spread_rad``. The first has the tool's
+    x axis along ``towards`` (a horizontal direction, e.g. from the axis to the grasp point;
+    as in ``TOOL_DOWN`` when None); the others alternate either side of it."""
+    if count < 1:
+        raise InvalidInput("at least one approach orientation is needed")
+    base = 0.0
+    if towards is not None:
+        d = horizontal_unit(np.append(np.asarray(towards, dtype=np.float64)[:2], 0.0))
+        x, y, z, w = TOOL_DOWN
+        tool_x_yaw = math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+        base = math.atan2(float(d[1]), float(d[0])) - tool_x_yaw
+    offsets = [0.0]
+    step = spread_rad / max((count - 1) // 2 + (count - 1) % 2, 1) if count > 1 else 0.0
+    k = 1
+    while len(offsets) < count:
+        offsets.append(k * step)
+        if len(offsets) < count:
+            offsets.append(-k * step)
+        k += 1
+    return [_yawed(TOOL_DOWN, base + o) for o in offsets]
+
+
+def _yawed(q: Quaternion, yaw: float) -> Quaternion:
+    """``q`` turned by ``yaw`` about the world's vertical (the rotation applied after q)."""
+    cz, sz = math.cos(yaw / 2), math.sin(yaw / 2)
+    x, y, z, w = q
+    # (0, 0, sz, cz) ⊗ (x, y, z, w)
+    return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)
