@@ -24,9 +24,10 @@ from domain.perception.polygon_model import (
 Point = npt.NDArray[np.float64]
 """(2,) a point in the polygon's units."""
 
-PROXIMITY = 0.05
+PROXIMITY = 0.02
 """Vertices closer than this share of the perimeter to F_s or T_s are removed with those
-between them (the thesis removes "the vertices in the proximity" without a figure)."""
+between them (the thesis removes "the vertices in the proximity" without a figure; 5 % took
+a waist corner 19 cm from the axis of a pair of pants)."""
 
 
 def outline_position(polygon: Polygon, point: Point) -> float:

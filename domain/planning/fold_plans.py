@@ -1,0 +1,235 @@
+"""Fold sequences per category, placed on the fitted model's vertices (thesis §3.8).
+
+A fold is its grasp points and its folding axis. The axis is given by its ends F_s and T_s
+on the garment's outline, ordered clockwise with the folded part between them, as the folded
+models of §3.7 take them. Each fold is planned from the vertices fitted before it: the full
+model before the first fold, the folded model after each (whose new vertices are named
+``fold-<s>-start`` and ``fold-<s>-end``). Per §3.9 no axis is placed from the shoulders.
+
+Points are world metres on the table plane, (x, y) seen from above; polygons run clockwise
+as seen from above (a negative shoelace sum with y pointing away from the robot).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from domain.errors import InvalidInput, PlanningFailed
+from domain.garments import GarmentCategory
+
+Point = npt.NDArray[np.float64]
+"""(2,) metres on the table plane."""
+Polygon = npt.NDArray[np.float64]
+"""(M, 2) metres, clockwise as seen from above."""
+
+SIDE_FOLD_SHARE = 0.25
+"""A top's side is folded in along an axis a quarter of the hem's width in from it."""
+
+
+@dataclass(frozen=True)
+class Fold:
+    """One planned fold: ``grasps`` (1 or 2 points, one per arm) and the axis ends
+    ``start`` (F_s) and ``end`` (T_s) on the outline, the folded part clockwise between."""
+
+    name: str
+    grasps: tuple[Point, ...]
+    start: Point
+    end: Point
+
+    @property
+    def direction(self) -> Point:
+        """The axis's unit direction, from F_s to T_s."""
+        d = self.end - self.start
+        out: Point = d / np.linalg.norm(d)
+        return out
+
+
+Planner = Callable[[tuple[str, ...], Polygon], Fold]
+
+
+def fold_count(category: GarmentCategory | str) -> int:
+    """How many folds the category's sequence has."""
+    return len(_SEQUENCES[GarmentCategory(category)])
+
+
+def plan_fold(category: GarmentCategory | str, index: int, names: Sequence[str],
+              polygon: npt.ArrayLike) -> Fold:
+    """Fold ``index`` (0-based) of the category's sequence, from the fitted vertices
+    ``names`` / ``polygon`` ((M, 2) metres, clockwise seen from above). Raises
+    ``PlanningFailed`` when a vertex the fold is placed by was not fitted."""
+    cat = GarmentCategory(category)
+    steps = _SEQUENCES[cat]
+    if not 0 <= index < len(steps):
+        raise InvalidInput(f"a {cat.value} is folded {len(steps)} times; no fold {index + 1}")
+    poly = np.asarray(polygon, dtype=np.float64)
+    if poly.shape != (len(names), 2):
+        raise InvalidInput(f"{len(names)} vertex names for a polygon of shape {poly.shape}")
+    return steps[index](tuple(names), poly)
+
+
+# -- geometry -------------------------------------------------------------------------------
+
+def _at(names: tuple[str, ...], poly: Polygon, name: str) -> Point:
+    try:
+        point: Point = poly[names.index(name)]
+    except ValueError:
+        raise PlanningFailed(f"the fitted model has no {name!r} to place the fold by") from None
+    return point
+
+
+def _arc_positions(poly: Polygon) -> tuple[npt.NDArray[np.float64], float]:
+    lengths = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
+    return np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), float(lengths.sum())
+
+
+def _crossings(poly: Polygon, point: Point, direction: Point) -> list[tuple[float, Point,
+                                                                            float]]:
+    """Where the line ``point + t·direction`` crosses the outline: (t, point, arc length)."""
+    arc, _ = _arc_positions(poly)
+    out = []
+    d = direction / np.linalg.norm(direction)
+    for m, (a, b) in enumerate(zip(poly, np.roll(poly, -1, axis=0), strict=True)):
+        e = b - a
+        den = d[0] * -e[1] - d[1] * -e[0]
+        if abs(den) < 1e-12:
+            continue
+        rel = a - point
+        t = (rel[0] * -e[1] - rel[1] * -e[0]) / den
+        u = (d[0] * rel[1] - d[1] * rel[0]) / den
+        if 0.0 <= u < 1.0:
+            out.append((float(t), point + t * d, float(arc[m] + u * np.linalg.norm(e))))
+    return out
+
+
+def _axis_across(names: tuple[str, ...], poly: Polygon, point: Point, direction: Point,
+                 folded: Point, label: str, grasps: tuple[Point, ...]) -> Fold:
+    """The fold along the line through ``point`` (inside the garment) with ``direction``:
+    its ends are where the line leaves the outline nearest ``point`` either way, ordered so
+    that the outline point nearest to ``folded`` lies clockwise between them."""
+    hits = _crossings(poly, point, direction)
+    ahead = [h for h in hits if h[0] > 0]
+    behind = [h for h in hits if h[0] < 0]
+    if not ahead or not behind:
+        raise PlanningFailed(f"the axis of the fold {label!r} does not cross the garment")
+    a = min(ahead, key=lambda h: h[0])
+    b = max(behind, key=lambda h: h[0])
+    arc, perimeter = _arc_positions(poly)
+    near = int(np.argmin(np.linalg.norm(poly - folded, axis=1)))
+    # Clockwise from ``a`` to ``b``: does it pass the folded part's vertex?
+    if (arc[near] - a[2]) % perimeter < (b[2] - a[2]) % perimeter:
+        start, end = a[1], b[1]
+    else:
+        start, end = b[1], a[1]
+    return Fold(label, grasps, start, end)
+
+
+def _mid(p: Point, q: Point) -> Point:
+    out: Point = (p + q) / 2.0
+    return out
+
+
+# -- the sequences ------------------------------------------------------------------------
+
+def _half_across_longer(label: str) -> Planner:
+    """A four-cornered outline (a towel, folded or not) in half across its longer sides,
+    the half nearer the robot (lower y) folded over the other (§3.8: the two corners sharing
+    a shorter hem are grasped, the axis joins the centres of the longer ones)."""
+
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        if len(poly) != 4:
+            raise PlanningFailed(f"folding in half needs a four-cornered outline, not "
+                                 f"{len(poly)} vertices")
+        edge = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
+        # The longer sides: edges 1 and 3, or 0 and 2.
+        k = 1 if edge[1] + edge[3] >= edge[0] + edge[2] else 0
+        m1 = _mid(poly[k], poly[k + 1])
+        m2 = _mid(poly[k + 2], poly[(k + 3) % 4])
+        halves = [(poly[k + 1], poly[k + 2]), (poly[(k + 3) % 4], poly[k])]
+        near = min(halves, key=lambda h: h[0][1] + h[1][1])
+        return _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near)
+
+    return plan
+
+
+def _leg_over_leg(names: tuple[str, ...], poly: Polygon) -> Fold:
+    """The right leg over the left: the axis from the waist's middle through the crotch; the
+    right leg is held at its outer corners (the waist's and the hem's: the folded half's
+    convex corners far from the axis, which keep the hanging part still)."""
+    waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "top-right"))
+    crotch = _at(names, poly, "crotch")
+    grasps = (_at(names, poly, "top-right"), _at(names, poly, "right-leg-outer"))
+    return _axis_across(names, poly, _mid(waist, crotch), crotch - waist,
+                        _at(names, poly, "right-leg-outer"), "one leg over the other", grasps)
+
+
+def _bottoms_in_half(label: str) -> Planner:
+    """A folded pair of shorts or pants in half along its length: the end farthest from the
+    waist brought up onto it, held at its two corners."""
+
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
+        far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]
+        end = _mid(poly[far[0]], poly[far[1]])
+        length = waist - end
+        middle = _mid(waist, end)
+        direction = np.array([-length[1], length[0]])
+        return _axis_across(names, poly, middle, direction, end, label,
+                            (poly[far[0]], poly[far[1]]))
+
+    return plan
+
+
+def _side_with_sleeve(side: str, label: str) -> Planner:
+    """A top's side and its sleeve folded in along the side seam's direction, a quarter of
+    the hem's width in from the side (thesis Fig. 4.2 i–j; §3.9: bottom corners and armpits
+    place the axis, not the shoulders); held at the bottom corner and at the middle of the
+    sleeve's end."""
+
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        corner = _at(names, poly, f"bottom-{side}")
+        armpit = _at(names, poly, f"{side}-armpit")
+        # The hem's other end: the other bottom corner, or the first fold's end on the hem.
+        other = ("bottom-left" if side == "right" else "fold-1-start")
+        hem = _at(names, poly, other) - corner
+        share = SIDE_FOLD_SHARE if side == "right" else SIDE_FOLD_SHARE / (1 - SIDE_FOLD_SHARE)
+        point = corner + share * hem
+        wrist = _mid(_at(names, poly, f"{side}-sleeve-inner"),
+                     _at(names, poly, f"{side}-sleeve-outer"))
+        inside = point + 0.5 * (armpit - corner)  # a point of the axis inside the body
+        return _axis_across(names, poly, inside, armpit - corner, corner, label,
+                            (corner, wrist))
+
+    return plan
+
+
+def _bottom_over_top(names: tuple[str, ...], poly: Polygon) -> Fold:
+    """The side-folded top in half, its hem brought up over its shoulders (Fig. 4.2 k); held
+    at the hem's two ends, which the side folds made."""
+    hem = (_at(names, poly, "fold-1-start"), _at(names, poly, "fold-2-end"))
+    top = _mid(_at(names, poly, "fold-1-end"), _at(names, poly, "fold-2-start"))
+    bottom = _mid(*hem)
+    length = top - bottom
+    return _axis_across(names, poly, _mid(top, bottom), np.array([-length[1], length[0]]),
+                        bottom, "bottom over top", hem)
+
+
+def _no_plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    raise PlanningFailed("no fold sequence for long-sleeved shirts yet: their sleeves must be "
+                         "folded along the side, which is not planned")
+
+
+_SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
+    GarmentCategory.TOWEL: (_half_across_longer("in half"),
+                            _half_across_longer("in half again")),
+    GarmentCategory.SHORTS: (_leg_over_leg, _bottoms_in_half("in half")),
+    GarmentCategory.PANTS: (_leg_over_leg, _bottoms_in_half("in half"),
+                            _bottoms_in_half("in half again")),
+    GarmentCategory.TSHIRT: (_side_with_sleeve("right", "right side with sleeve"),
+                             _side_with_sleeve("left", "left side with sleeve"),
+                             _bottom_over_top),
+    GarmentCategory.SHIRT: (_no_plan,),
+}

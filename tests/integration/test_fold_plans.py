@@ -1,0 +1,137 @@
+"""Fold plans (thesis §3.8) on clean simulated outlines: every axis and grasp point where the
+category's sequence says, within 1 cm. Each next fold is planned on the outline folded
+virtually as §3.7 folds the model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adapters.sim.outlines import sample_outline
+from domain.errors import PlanningFailed
+from domain.garments import LANDMARKS, GarmentCategory
+from domain.perception.folded_model import fold_polygon
+from domain.planning.fold_plans import Fold, fold_count, plan_fold
+
+CM = 0.01
+
+
+def _pose(category: GarmentCategory, seed: int) -> tuple[list[str], np.ndarray]:
+    """The landmark polygon of a sampled outline, turned and placed on the table (metres)."""
+    outline = sample_outline(category, np.random.default_rng(seed))
+    names = list(LANDMARKS[category])
+    poly = np.array([outline.polygon[outline.landmarks[n]] for n in names])
+    turn = np.radians(10.0 * seed)
+    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    return names, poly @ rot.T + [0.05, 0.1]
+
+
+def _fold(names: list[str], poly: np.ndarray, fold: Fold, s: int) -> tuple[list[str],
+                                                                             np.ndarray]:
+    """The outline after ``fold``: its vertex names as the folded model of §3.7 has them."""
+    folded, origin = fold_polygon(poly, fold.start, fold.end)
+    return ([names[i] if i >= 0 else f"fold-{s}-{'start' if i == -1 else 'end'}"
+             for i in origin], folded)
+
+
+def _off_axis(fold: Fold, p: np.ndarray) -> float:
+    d = fold.direction
+    r = p - fold.start
+    return float(abs(d[0] * r[1] - d[1] * r[0]))
+
+
+def _on_outline(poly: np.ndarray, p: np.ndarray) -> float:
+    a, b = poly, np.roll(poly, -1, axis=0)
+    t = np.clip(np.einsum("ij,ij->i", p - a, b - a) / np.einsum("ij,ij->i", b - a, b - a),
+                0, 1)
+    return float(np.min(np.linalg.norm(a + t[:, None] * (b - a) - p, axis=1)))
+
+
+def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
+    c = abs(float(u @ v)) / (np.linalg.norm(u) * np.linalg.norm(v))
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
+def _at(names: list[str], poly: np.ndarray, n: str) -> np.ndarray:
+    return poly[names.index(n)]
+
+
+def _check_ends(names: list[str], poly: np.ndarray, fold: Fold) -> None:
+    assert _on_outline(poly, fold.start) < 1e-3
+    assert _on_outline(poly, fold.end) < 1e-3
+    assert 1 <= len(fold.grasps) <= 2
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_towel_is_folded_in_half_across_its_longer_sides_twice(seed: int) -> None:
+    names, poly = _pose(GarmentCategory.TOWEL, seed)
+    assert fold_count("towel") == 2
+    for s in (1, 2):
+        fold = plan_fold("towel", s - 1, names, poly)
+        _check_ends(names, poly, fold)
+        edges = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
+        k = 1 if edges[1] + edges[3] >= edges[0] + edges[2] else 0
+        for a, b in ((k, k + 1), (k + 2, (k + 3) % 4)):  # through both longer sides' middles
+            assert _off_axis(fold, (poly[a] + poly[b]) / 2) < CM
+        # The grasps are the two corners of one shorter side, on one side of the axis.
+        dist = sorted(np.min(np.linalg.norm(poly - g, axis=1)) for g in fold.grasps)
+        assert dist[-1] < CM
+        names, poly = _fold(names, poly, fold, s)
+        assert len(poly) == 4
+
+
+@pytest.mark.parametrize("category", [GarmentCategory.SHORTS, GarmentCategory.PANTS])
+def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCategory) -> None:
+    names, poly = _pose(category, 2)
+    fold = plan_fold(category, 0, names, poly)
+    _check_ends(names, poly, fold)
+    waist = (_at(names, poly, "top-left") + _at(names, poly, "top-right")) / 2
+    assert _off_axis(fold, waist) < CM
+    assert _off_axis(fold, _at(names, poly, "crotch")) < CM
+    assert np.allclose(fold.grasps, [_at(names, poly, "top-right"),
+                                     _at(names, poly, "right-leg-outer")])
+    names, poly = _fold(names, poly, fold, 1)
+    for s in range(2, fold_count(category) + 1):
+        fold = plan_fold(category, s - 1, names, poly)
+        _check_ends(names, poly, fold)
+        waist = (_at(names, poly, "top-left") + _at(names, poly, "fold-1-start")) / 2
+        far = poly[np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]]
+        end = far.mean(axis=0)
+        # Square to the length, halfway between the far end and the waist.
+        assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
+        assert _off_axis(fold, (waist + end) / 2) < CM
+        assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
+        names, poly = _fold(names, poly, fold, s)
+
+
+def test_a_tshirt_folds_its_sides_with_their_sleeves_then_bottom_over_top() -> None:
+    names, poly = _pose(GarmentCategory.TSHIRT, 3)
+    bl, br = _at(names, poly, "bottom-left"), _at(names, poly, "bottom-right")
+    width = float(np.linalg.norm(bl - br))
+    for s, side in ((1, "right"), (2, "left")):
+        fold = plan_fold("tshirt", s - 1, names, poly)
+        _check_ends(names, poly, fold)
+        corner = _at(names, poly, f"bottom-{side}")
+        seam = _at(names, poly, f"{side}-armpit") - corner
+        assert _angle_deg(fold.direction, seam) < 1.0  # along the side seam
+        assert _off_axis(fold, corner) == pytest.approx(width / 4, abs=CM)  # a quarter in
+        wrist = (_at(names, poly, f"{side}-sleeve-inner")
+                 + _at(names, poly, f"{side}-sleeve-outer")) / 2
+        assert np.allclose(fold.grasps, [corner, wrist])
+        names, poly = _fold(names, poly, fold, s)
+    fold = plan_fold("tshirt", 2, names, poly)
+    _check_ends(names, poly, fold)
+    hem = (_at(names, poly, "fold-1-start") + _at(names, poly, "fold-2-end")) / 2
+    top = (_at(names, poly, "fold-1-end") + _at(names, poly, "fold-2-start")) / 2
+    assert _angle_deg(fold.direction, top - hem) == pytest.approx(90.0, abs=1.0)
+    assert _off_axis(fold, (hem + top) / 2) < CM
+    assert np.allclose(fold.grasps, [_at(names, poly, "fold-1-start"),
+                                     _at(names, poly, "fold-2-end")])
+
+
+def test_a_fold_placed_by_a_vertex_that_was_not_fitted_fails_clearly() -> None:
+    names, poly = _pose(GarmentCategory.TSHIRT, 1)
+    with pytest.raises(PlanningFailed, match="no 'fold-1-start'"):
+        plan_fold("tshirt", 1, names, poly)
+    with pytest.raises(PlanningFailed, match="long-sleeved shirts"):
+        plan_fold("shirt", 0, names, poly)
