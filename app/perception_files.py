@@ -32,6 +32,8 @@ TRAIN_PER_CATEGORY = 20  # thesis §3.9: each model learned from 20 annotated im
 
 def read_rgb(path: Path) -> npt.NDArray[np.uint8]:
     """An image file as (H, W, 3) RGB; ``UnreadableFile`` naming it when it is not one."""
+    if not Path(path).is_file():  # before OpenCV, which would also log a warning
+        raise UnreadableFile(f"no image file {path}")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise UnreadableFile(f"cannot read {path} as an image")
@@ -40,6 +42,8 @@ def read_rgb(path: Path) -> npt.NDArray[np.uint8]:
 
 def read_mask(path: Path, shape: tuple[int, int] | None = None) -> npt.NDArray[np.bool_]:
     """A mask image (non-zero = set) as (H, W) bool, checked against ``shape``."""
+    if not Path(path).is_file():
+        raise UnreadableFile(f"no mask file {path}")
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise UnreadableFile(f"cannot read {path} as a mask image")

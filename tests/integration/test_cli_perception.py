@@ -98,3 +98,11 @@ def test_an_empty_table_exits_3(scene: dict[str, Path]) -> None:
                                  str(scene["empty"]), "--json"])
     assert result.exit_code == 3, result.output
     assert "no garment found" in result.output
+
+
+def test_a_missing_image_exits_2_naming_it(scene: dict[str, Path]) -> None:
+    absent = scene["empty"].with_name("absent.png")
+    result = runner.invoke(cli, ["perceive", "spread", str(absent)])
+    assert result.exit_code == 2
+    assert "no image file" in result.output
+    assert "absent.png" in result.output
