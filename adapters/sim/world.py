@@ -22,6 +22,7 @@ import pybullet_data
 from adapters.sim import textures
 from adapters.sim.config import SimConfig
 from domain.errors import DeviceUnavailable
+from domain.planning.gfold import TOOL_DOWN
 
 PANDA_URDF = "franka_panda/panda.urdf"
 PANDA_ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
@@ -31,8 +32,8 @@ PANDA_TCP_LINK = 11  # panda_grasptarget, between the fingertips
 PANDA_HOME = (0.0, -1.2, 0.0, -1.8, 0.0, 3.0, 0.785)
 """Joint angles (rad) of the home pose: folded back over the base, out of the top view."""
 TABLE_THICKNESS_M = 0.04
-GRIPPER_DOWN = (0.7071068, 0.7071068, 0.0, 0.0)
-"""The tool pointing straight down at the table, fingers closing along world x."""
+GRIPPER_DOWN = TOOL_DOWN
+"""The tool pointing straight down at the table (``domain.planning.gfold.TOOL_DOWN``)."""
 
 
 class SimWorld:

@@ -115,26 +115,8 @@ class BackgroundModel:
         return out.astype(bool)
 
     def likelihood(self, colours: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """p(x) of eq. 3.1 for colours (..., 3) RGB 0–255; the shape without the last axis.
-
-        Each Mahalanobis form is one ``cv2.transform`` by the Cholesky factor of Σ_k⁻¹ (an
-        affine map of the colours, in float32): numpy's (n, 3) @ (3, 3) product took 750 ms
-        for a 640x480 image here, this takes about 10 ms a component.
-        """
-        x = np.asarray(colours, dtype=np.float32)
-        flat = np.ascontiguousarray(x.reshape(-1, 1, 3))
-        inv = np.linalg.inv(self.covariances)  # (K, 3, 3)
-        det = np.linalg.det(self.covariances)  # (K,)
-        norm = self.weights / np.sqrt((2 * np.pi) ** 3 * det)  # (K,)
-        total = np.zeros(len(flat), dtype=np.float64)
-        for j in range(len(self.weights)):  # K = 3: a loop over components, not pixels
-            u = np.linalg.cholesky(inv[j]).T  # Σ⁻¹ = Uᵀ U, so (x-μ)ᵀ Σ⁻¹ (x-μ) = |U(x-μ)|²
-            affine = np.hstack([u, -(u @ self.means[j])[:, None]]).astype(np.float32)
-            d = cv2.transform(flat, affine).reshape(-1, 3)
-            m = cv2.multiply(d, d).sum(axis=1)
-            total += norm[j] * np.exp(-0.5 * m.astype(np.float64))
-        out: npt.NDArray[np.float64] = total.reshape(x.shape[:-1])
-        return out
+        """p(x) of eq. 3.1 for colours (..., 3) RGB 0–255; the shape without the last axis."""
+        return gmm_density(self.weights, self.means, self.covariances, colours)
 
     def trimap(self, image: Image) -> npt.NDArray[np.uint8]:
         """(H, W) labels of eq. 3.5: TRIMAP_FOREGROUND where p(x) < P_F, TRIMAP_BACKGROUND
@@ -190,6 +172,32 @@ class BackgroundModel:
                                    or len(region) < 3 or not np.all(np.isfinite(region))):
             raise InvalidInput("background model: region must be a polygon of (x, y) pixels")
         return cls(weights, means, covs, p_f, p_b, region)
+
+
+def gmm_density(weights: npt.NDArray[np.float64], means: npt.NDArray[np.float64],
+                covariances: npt.NDArray[np.float64],
+                colours: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The density of a Gaussian mixture (eq. 3.1) — ``weights`` (K,), ``means`` (K, 3),
+    ``covariances`` (K, 3, 3) — at ``colours`` (..., 3); the shape without the last axis.
+
+    Each Mahalanobis form is one ``cv2.transform`` by the Cholesky factor of Σ_k⁻¹ (an
+    affine map of the colours, in float32): numpy's (n, 3) @ (3, 3) product took 750 ms
+    for a 640x480 image here, this takes about 10 ms a component.
+    """
+    x = np.asarray(colours, dtype=np.float32)
+    flat = np.ascontiguousarray(x.reshape(-1, 1, 3))
+    inv = np.linalg.inv(covariances)  # (K, 3, 3)
+    det = np.linalg.det(covariances)  # (K,)
+    norm = weights / np.sqrt((2 * np.pi) ** 3 * det)  # (K,)
+    total = np.zeros(len(flat), dtype=np.float64)
+    for j in range(len(weights)):  # K is 3 to 5: a loop over components, not pixels
+        u = np.linalg.cholesky(inv[j]).T  # Σ⁻¹ = Uᵀ U, so (x-μ)ᵀ Σ⁻¹ (x-μ) = |U(x-μ)|²
+        affine = np.hstack([u, -(u @ means[j])[:, None]]).astype(np.float32)
+        d = cv2.transform(flat, affine).reshape(-1, 3)
+        m = cv2.multiply(d, d).sum(axis=1)
+        total += norm[j] * np.exp(-0.5 * m.astype(np.float64))
+    out: npt.NDArray[np.float64] = total.reshape(x.shape[:-1])
+    return out
 
 
 def table_region(background: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:

@@ -30,6 +30,14 @@ between them (the thesis removes "the vertices in the proximity" without a figur
 a waist corner 19 cm from the axis of a pair of pants)."""
 
 
+def vertex_arcs(polygon: Polygon) -> tuple[npt.NDArray[np.float64], float]:
+    """(M,) arc length from vertex 0 to each vertex, clockwise along the outline, and the
+    perimeter."""
+    p = np.asarray(polygon, dtype=np.float64)
+    lengths = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    return np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), float(lengths.sum())
+
+
 def outline_position(polygon: Polygon, point: Point) -> float:
     """The arc length from vertex 0, clockwise along ``polygon``'s outline, of the outline
     point nearest to ``point``."""
@@ -54,9 +62,7 @@ def fold_polygon(polygon: Polygon, start: Point, end: Point, *,
     """
     p = np.asarray(polygon, dtype=np.float64)
     f, t = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
-    perimeter = float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum())
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.roll(p, -1, axis=0) - p,
-                                                          axis=1))[:-1]])
+    cum, perimeter = vertex_arcs(p)
     sf, st = outline_position(p, f), outline_position(p, t)
     # Arc length of each vertex past F_s, going clockwise; the folded part is (0, st - sf).
     past_f = np.mod(cum - sf, perimeter)

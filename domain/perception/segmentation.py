@@ -13,6 +13,7 @@ from domain.perception.background import (
     TRIMAP_UNKNOWN,
     BackgroundModel,
     Image,
+    gmm_density,
 )
 
 Mask = npt.NDArray[np.bool_]
@@ -113,17 +114,8 @@ def _grabcut(bgr: npt.NDArray[np.uint8], gc: npt.NDArray[np.uint8], iterations: 
 def _gmm_density(model: npt.NDArray[np.float64],
                  colours: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """The density of GrabCut's colour GMM (OpenCV's 1x65 layout: 5 weights, 5 BGR means,
-    5 row-major 3x3 covariances) at ``colours`` (n, 3) BGR."""
+    5 row-major 3x3 covariances) at ``colours`` (n, 3) BGR; unused components skipped."""
     flat = model.ravel()
-    weights, means = flat[:5], flat[5:20].reshape(5, 3)
+    used = flat[:5] > 0
     covs = flat[20:65].reshape(5, 3, 3) + 1e-6 * np.eye(3)
-    out = np.zeros(len(colours))
-    for k in range(5):
-        if weights[k] <= 0:
-            continue
-        d = colours - means[k]
-        inv = np.linalg.inv(covs[k])
-        m = np.einsum("ni,ij,nj->n", d, inv, d)
-        out += weights[k] * np.exp(-0.5 * m) / np.sqrt((2 * np.pi) ** 3
-                                                        * np.linalg.det(covs[k]))
-    return out
+    return gmm_density(flat[:5][used], flat[5:20].reshape(5, 3)[used], covs[used], colours)

@@ -70,12 +70,8 @@ def fit_contour(contour: Contour, model: PolygonalModel, method: Method = "globa
                 simplified: Polygon | None = None) -> ModelFit:
     """Simplify ``contour`` to N = M + 10 points (§3.2) unless ``simplified`` is given, and
     match ``model`` to it (§3.5–3.6)."""
-    n = model.size + EXTRA_POINTS
     if simplified is None:
-        if len(contour) < n:
-            raise InvalidInput(f"a contour of {len(contour)} points is too short for the "
-                               f"{model.category} model")
-        _, simplified = simplify_closed(contour, n)
+        simplified = simplified_contours(contour, [model])[model.size + EXTRA_POINTS]
     m = match(simplified, model, method)
     return ModelFit(model.category, method, m.cost, model.names, simplified[m.indices],
                     simplified)
@@ -117,7 +113,6 @@ def perceive_spread(image: Image, background: BackgroundModel,
         raise InvalidInput(f"no model for category {category!r}: "
                            f"{', '.join(sorted(models))}")
     chosen = [models[category]] if category is not None else list(models.values())
-    timings: dict[str, float] = {}
     t0 = time.perf_counter()
     mask = segment(image, background, scale=grabcut_scale)
     t1 = time.perf_counter()

@@ -20,6 +20,7 @@ import numpy.typing as npt
 
 from domain.errors import InvalidInput, PlanningFailed
 from domain.garments import GarmentCategory
+from domain.perception.folded_model import vertex_arcs
 
 Point = npt.NDArray[np.float64]
 """(2,) metres on the table plane."""
@@ -81,15 +82,10 @@ def _at(names: tuple[str, ...], poly: Polygon, name: str) -> Point:
     return point
 
 
-def _arc_positions(poly: Polygon) -> tuple[npt.NDArray[np.float64], float]:
-    lengths = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
-    return np.concatenate([[0.0], np.cumsum(lengths)[:-1]]), float(lengths.sum())
-
-
 def _crossings(poly: Polygon, point: Point, direction: Point) -> list[tuple[float, Point,
                                                                             float]]:
     """Where the line ``point + t·direction`` crosses the outline: (t, point, arc length)."""
-    arc, _ = _arc_positions(poly)
+    arc, _ = vertex_arcs(poly)
     out = []
     d = direction / np.linalg.norm(direction)
     for m, (a, b) in enumerate(zip(poly, np.roll(poly, -1, axis=0), strict=True)):
@@ -117,7 +113,7 @@ def _axis_across(names: tuple[str, ...], poly: Polygon, point: Point, direction:
         raise PlanningFailed(f"the axis of the fold {label!r} does not cross the garment")
     a = min(ahead, key=lambda h: h[0])
     b = max(behind, key=lambda h: h[0])
-    arc, perimeter = _arc_positions(poly)
+    arc, perimeter = vertex_arcs(poly)
     near = int(np.argmin(np.linalg.norm(poly - folded, axis=1)))
     # Clockwise from ``a`` to ``b``: does it pass the folded part's vertex?
     if (arc[near] - a[2]) % perimeter < (b[2] - a[2]) % perimeter:
