@@ -23,6 +23,7 @@ from api.auth import Role
 from app.settings import MIN_TOKEN_LENGTH, ConfigError, Settings
 from domain.cell import Cell
 from domain.jobs import Stage
+from domain.perception.spread_pose import SpreadPerception
 from domain.ports import EventNotifier, WorkerLink
 from state_machine.context import StageSettings
 from state_machine.lifecycle import JobLifecycle
@@ -60,7 +61,14 @@ def build_registry(settings: Settings) -> StageRegistry:
 
 
 def stage_settings(settings: Settings) -> dict[Stage, StageSettings]:
-    return {s: StageSettings(max_attempts=settings.stages.for_stage(s).max_attempts)
+    """Each stage's retry bound, and the perception data the stages share (read here once,
+    so a bad file stops the worker at start rather than failing a job)."""
+    from app.perception_files import load_background, load_models
+
+    perception = SpreadPerception(load_background(settings.perception.background),
+                                  load_models(settings.perception.models))
+    return {s: StageSettings(max_attempts=settings.stages.for_stage(s).max_attempts,
+                             perception=perception)
             for s in Stage}
 
 

@@ -335,6 +335,53 @@ def sim_dataset(
     console.print(f"{len(written)} samples in {out}", highlight=False)
 
 
+@eval_cli.command("jobs")
+def eval_jobs(
+    scenario: Annotated[str, typer.Option(help="The scenario of every job (spread).")]
+    = "spread",
+    count: Annotated[int, typer.Option(help="How many jobs.")] = 40,
+    seed: Annotated[int, typer.Option(help="Job i uses seed S + i.")] = 0,
+    categories: Annotated[str | None, typer.Option(
+        help="Comma-separated categories, cycled through evenly (default: all five).")]
+    = None,
+    artifacts: Annotated[Path | None, typer.Option(
+        help="Keep the jobs' artifacts (overlay images) in this folder.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
+    = False,
+    config: ConfigOpt = None,
+) -> None:
+    """Whole jobs on the simulated cell, in-process, scored from its ground truth (the
+    analogue of thesis Table 4.2)."""
+    from rich.progress import Progress
+
+    from app.job_eval import run_jobs, tables
+    from domain.errors import FoldcellError, InvalidInput
+    from domain.garments import GarmentCategory
+
+    settings = _settings(config)
+    try:
+        names = ([c.strip() for c in categories.split(",") if c.strip()] if categories
+                 else [c.value for c in GarmentCategory])
+        unknown = [c for c in names if c not in {g.value for g in GarmentCategory}]
+        if unknown:
+            raise InvalidInput(f"no category {', '.join(unknown)}: "
+                               f"{', '.join(g.value for g in GarmentCategory)}")
+        chosen = [GarmentCategory(c) for c in names]
+        with Progress(console=err_console, transient=True) as bar:
+            task = bar.add_task("jobs", total=count)
+            report = run_jobs(settings, scenario=_scenario(scenario), count=count, seed=seed,
+                              categories=chosen, artifacts_dir=artifacts,
+                              on_job=lambda _job: bar.advance(task))
+    except FoldcellError as exc:
+        _error(exc.code, exc.message)
+        raise typer.Exit(1) from None
+    if as_json:
+        print(json.dumps(report.to_json()))
+        return
+    for table in tables(report):
+        console.print(table)
+
+
 def main() -> None:
     """Console-script entry point."""
     os.environ.setdefault("PYTHONUNBUFFERED", "1")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy.typing as npt
 from domain.errors import InvalidInput, UnreadableFile
 from domain.frames import Intrinsics
 from domain.perception.background import BackgroundModel, table_region
+from domain.perception.data import BACKGROUND_FILE, MODELS_FILE, read_shipped
 from domain.perception.polygon_model import (
     PolygonalModel,
     learn_model,
@@ -24,9 +24,8 @@ from domain.perception.polygon_model import (
     models_to_dict,
 )
 
-SHIPPED = "domain.perception.data"
-SHIPPED_MODELS = "spread_models.json"
-SHIPPED_BACKGROUND = "sim_table_background.json"
+SHIPPED_MODELS = MODELS_FILE
+SHIPPED_BACKGROUND = BACKGROUND_FILE
 TRAIN_PER_CATEGORY = 20  # thesis §3.9: each model learned from 20 annotated images
 
 
@@ -111,8 +110,7 @@ def load_background(path: Path | None) -> BackgroundModel:
     """A background model file, or an image of the empty table to learn one from; the
     model shipped for the simulated table when ``path`` is None."""
     if path is None:
-        text = resources.files(SHIPPED).joinpath(SHIPPED_BACKGROUND).read_text()
-        return BackgroundModel.from_dict(json.loads(text))
+        return BackgroundModel.from_dict(read_shipped(SHIPPED_BACKGROUND))
     if Path(path).suffix.lower() == ".json":
         data = read_json(path)
         try:
@@ -132,10 +130,7 @@ def save_json(data: Any, out: Path) -> None:
 
 def load_models(path: Path | None = None) -> dict[str, PolygonalModel]:
     """The polygonal models of a file, or those shipped with the package."""
-    if path is None:
-        data = json.loads(resources.files(SHIPPED).joinpath(SHIPPED_MODELS).read_text())
-    else:
-        data = read_json(path)
+    data = read_shipped(SHIPPED_MODELS) if path is None else read_json(path)
     try:
         return models_from_dict(data)
     except InvalidInput as exc:

@@ -109,6 +109,22 @@ class SimSettings(_Section):
         return v
 
 
+class PerceptionSettings(_Section):
+    """The spread-garment perception's data (thesis §3.1, §3.3): by default the files shipped
+    for the simulated cell. A real cell learns its own (``foldcell background learn``,
+    ``foldcell models learn``)."""
+
+    background: Path | None = None
+    models: Path | None = None
+
+    @field_validator("background", "models")
+    @classmethod
+    def _file_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"no file at {v}")
+        return v
+
+
 class StageSettingsModel(_Section):
     max_attempts: int = Field(3, ge=1, le=20)
 
@@ -141,6 +157,7 @@ class Settings(BaseSettings):
     api: ApiSettings = ApiSettings()
     stages: StagesSettings = StagesSettings()
     sim: SimSettings = SimSettings()
+    perception: PerceptionSettings = PerceptionSettings()
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
 

@@ -28,13 +28,9 @@ from domain.garments import LANDMARKS, GarmentCategory
 from domain.perception.background import BackgroundModel
 from domain.perception.matching import Method
 from domain.perception.polygon_model import PolygonalModel
+from domain.perception.projection import pixels_to_table
 from domain.perception.segmentation import GRABCUT_SCALE
-from domain.perception.spread_pose import (
-    SpreadPose,
-    fit_models,
-    perceive_spread,
-    pixels_to_table,
-)
+from domain.perception.spread_pose import SpreadPose, fit_models, perceive_spread
 
 SUCCESS_MM = 100.0  # thesis §3.9
 NEAR_MM = 30.0

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from domain.cell_info import DeviceInfo
 from domain.errors import DeviceUnavailable
 from domain.motion import ArmState, Execution, Grasp, Trajectory
 from domain.motion_guard import MotionGuard
-from domain.ports import Arm, Camera, Planner, Workspace
+from domain.ports import Arm, ArmGroup, Camera, Planner, Workspace
 
 _log = logging.getLogger(__name__)
 
@@ -30,6 +31,7 @@ class Cell:
     cameras: dict[str, Camera] = field(default_factory=dict)
     arms: dict[str, Arm] = field(default_factory=dict)
     planner: Planner | None = None
+    together: ArmGroup | None = None
     workspace: Workspace | None = None
     unavailable: str | None = None
     guard: MotionGuard = field(init=False)
@@ -48,6 +50,19 @@ class Cell:
         if name not in self.arms:
             raise DeviceUnavailable(self._why(f"arm {name!r}"))
         return GuardedArm(self.arms[name], self.guard)
+
+    def execute_together(self, trajectories: Mapping[str, Trajectory]) -> dict[str, Execution]:
+        """Run one trajectory per arm at once, through the halt latch; one trajectory runs
+        on its arm alone. ``DeviceUnavailable`` if the cell cannot move arms together."""
+        for name in trajectories:
+            if name not in self.arms:
+                raise DeviceUnavailable(self._why(f"arm {name!r}"))
+        if len(trajectories) == 1:
+            (name, trajectory), = trajectories.items()
+            return {name: self.guard.execute(self.arms[name], trajectory)}
+        if self.together is None:
+            raise DeviceUnavailable(self._why("way to move its arms together"))
+        return self.guard.execute_together(self.together, trajectories)
 
     def require_planner(self) -> Planner:
         """The planner; raises ``DeviceUnavailable`` if there is none."""

@@ -6,10 +6,12 @@ Its scenario says where on that pipeline it starts; the stages before are ``skip
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from datetime import datetime
 from enum import StrEnum
+from typing import Any
 
 from domain.garments import GarmentCategory
 
@@ -133,6 +135,10 @@ class StageRecord:
     message: str | None = None
     measurements: dict[str, Measurement] = field(default_factory=dict)
     artifacts: list[ArtifactRef] = field(default_factory=list)
+    progress: dict[str, Any] = field(default_factory=dict)
+    """What the stage has done so far (JSON-compatible), committed within the stage as it
+    goes and kept across its attempts, so a restart carries on rather than starting over
+    (e.g. the folds done, thesis §4.1's loops)."""
 
     @property
     def duration_s(self) -> float | None:
@@ -226,7 +232,8 @@ class Job:
         clone = dataclasses.replace(self, garments=list(self.garments))
         clone.stages = {
             s: dataclasses.replace(
-                r, measurements=dict(r.measurements), artifacts=list(r.artifacts))
+                r, measurements=dict(r.measurements), artifacts=list(r.artifacts),
+                progress=copy.deepcopy(r.progress))
             for s, r in self.stages.items()
         }
         return clone

@@ -12,12 +12,15 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 from domain.motion import Execution, Trajectory
-from domain.ports import Arm
+from domain.ports import Arm, ArmGroup
 
 _log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 RESTOP_INTERVAL_S = 0.02
 """While a motion begun before the halt is still running, stop the arms again this often."""
@@ -68,13 +71,22 @@ class MotionGuard:
 
     def execute(self, arm: Arm, trajectory: Trajectory) -> Execution:
         """Run ``trajectory`` unless halted; a refused or stopped motion says ``stopped``."""
+        return self._guarded(lambda: arm.execute(trajectory), lambda refused: refused)
+
+    def execute_together(self, group: ArmGroup, trajectories: Mapping[str, Trajectory]
+                         ) -> dict[str, Execution]:
+        """Run several arms' trajectories at once unless halted (as :meth:`execute`)."""
+        return self._guarded(lambda: group.execute_together(trajectories),
+                             lambda refused: dict.fromkeys(trajectories, refused))
+
+    def _guarded(self, motion: Callable[[], T], refuse: Callable[[Execution], T]) -> T:
         with self._cond:
             if self._halts:
-                return Execution(completed=False, stopped=True,
-                                 message=f"halted ({', '.join(sorted(self._halts))})")
+                return refuse(Execution(completed=False, stopped=True,
+                                        message=f"halted ({', '.join(sorted(self._halts))})"))
             self._in_flight += 1
         try:
-            return arm.execute(trajectory)
+            return motion()
         finally:
             with self._cond:
                 self._in_flight -= 1

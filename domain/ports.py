@@ -6,7 +6,7 @@ Adapters subclass these explicitly. Errors cross a port as domain exceptions
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime
 from typing import Protocol, runtime_checkable
 
@@ -70,6 +70,16 @@ class Arm(Device, Protocol):
         ...
 
 
+class ArmGroup(Protocol):
+    """Several arms moving as one, e.g. two grippers holding one edge of a cloth (§3.8)."""
+
+    def execute_together(self, trajectories: Mapping[str, Trajectory]) -> dict[str, Execution]:
+        """Run one trajectory per named arm, started together and stretched to arrive
+        together. A ``stop()`` of any of the arms stops all of them (they hold one cloth):
+        each execution then says ``stopped``."""
+        ...
+
+
 class Planner(Protocol):
     """Motion planning for the arms."""
 
@@ -77,8 +87,13 @@ class Planner(Protocol):
         """A collision-free path to ``goal`` (RRT-Connect style); raises ``PlanningFailed``."""
         ...
 
-    def cartesian(self, arm: str, waypoints: Sequence[Pose]) -> Trajectory:
-        """IK along a Cartesian path (g-folds, approach, retreat); raises ``IkFailed``."""
+    def cartesian(self, arm: str, waypoints: Sequence[Pose],
+                  start: Sequence[float] | None = None) -> Trajectory:
+        """IK along a Cartesian path (g-folds, approach, retreat); raises ``IkFailed``.
+
+        The path starts at the arm's present joints, or at ``start`` (joint radians, e.g.
+        the end of a trajectory planned before it), so a sequence can be planned whole
+        before anything moves."""
         ...
 
 

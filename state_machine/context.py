@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 from domain.cell import Cell
 from domain.jobs import ArtifactRef, Job, Stage
 from domain.motion import Execution, Trajectory
+from domain.perception.spread_pose import SpreadPerception
 from domain.ports import ArtifactStore
 from state_machine.signals import StageInterrupted
 
 
 @dataclass(frozen=True)
 class StageSettings:
-    """Per-stage configuration: the retry bound (stage options join as stages arrive)."""
+    """Per-stage configuration: the retry bound, and what the perception of a stage needs
+    (None: the data shipped with the package)."""
 
     max_attempts: int = 3
+    perception: SpreadPerception | None = None
 
 
 @dataclass
@@ -33,6 +37,9 @@ class StageContext:
     _checkpoint: Callable[[], None]
     _progress: Callable[[float, str], None]
     _artifact: Callable[[ArtifactRef], None]
+    _save: Callable[[dict[str, Any]], None] = lambda state: None
+    saved: dict[str, Any] = field(default_factory=dict)
+    """The stage's progress as last committed (``save``), from this or an earlier attempt."""
 
     def checkpoint(self) -> None:
         """A motion boundary: blocks while the job is paused; raises when it is cancelled
@@ -48,6 +55,24 @@ class StageContext:
         ref = self.artifacts.put(self.job.id, self.stage, name, data, media_type)
         self._artifact(ref)
         return ref
+
+    def save(self, state: Mapping[str, Any]) -> None:
+        """Commit the stage's progress (JSON-compatible) now, durably: after a crash the next
+        attempt finds it in :attr:`saved` and carries on from there."""
+        self.saved = dict(state)
+        self._save(self.saved)
+
+    def execute_together(self, trajectories: Mapping[str, Trajectory]) -> dict[str, Execution]:
+        """Run one motion per arm at once (both grippers on one cloth) between two
+        checkpoints; a stopped motion interrupts the stage."""
+        self.checkpoint()
+        results = self.cell.execute_together(trajectories)
+        stopped = [name for name, r in results.items() if r.stopped]
+        if stopped:
+            self.checkpoint()
+            raise StageInterrupted(f"arm {', '.join(stopped)} was stopped mid-motion")
+        self.checkpoint()
+        return results
 
     def execute(self, arm: str, trajectory: Trajectory) -> Execution:
         """Run one motion between two checkpoints; a stopped motion interrupts the stage."""

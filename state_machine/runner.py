@@ -12,6 +12,7 @@ import logging
 import threading
 import time
 from collections.abc import Mapping
+from typing import Any
 
 from domain.cell import ESTOP, Cell
 from domain.errors import FoldcellError, IllegalTransition
@@ -25,6 +26,7 @@ from domain.jobs import (
     PauseReason,
     Stage,
     StageStatus,
+    scenario_stages,
 )
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.ports import ArtifactStore
@@ -37,6 +39,10 @@ _log = logging.getLogger(__name__)
 
 PAUSE_RECHECK_S = 1.0
 """While paused, re-read the job this often even without a wake-up (another API process)."""
+SCENE_PROGRESS = "scene"
+"""The key of a first stage's progress that says the scenario was laid out."""
+STAGE_PROGRESS = "stage"
+"""The key under which a stage's own progress (``ctx.save``) is kept."""
 HALT_POLL_S = 0.05
 """While the cell is halted and the store does not show why yet, re-read it this often."""
 
@@ -116,6 +122,8 @@ class JobRunner:
             _checkpoint=lambda: self._checkpoint(job_id),
             _progress=lambda f, m: self._progress(job_id, stage, f, m),
             _artifact=lambda ref: self._announce(job_id, ref),
+            _save=lambda state: self._save(job_id, stage, state),
+            saved=dict(record.progress.get(STAGE_PROGRESS, {})),
         )
         try:
             outcome = self._run_handler(stage, ctx)
@@ -147,6 +155,7 @@ class JobRunner:
             return StageOutcome.failure(
                 "stage_unavailable", f"no handler is registered for stage {stage.value}")
         try:
+            self._prepare_scene(ctx)
             return self.registry.handler(stage).run(ctx)
         except (JobCancelled, StageInterrupted):
             raise
@@ -207,6 +216,30 @@ class JobRunner:
         self.repo.append_events(job_id, [NewEvent(EventType.PROGRESS, {
             "stage": stage.value, "fraction": round(fraction, 4), "message": message})])
         self.lifecycle.notifier.notify(job_id)
+
+    def _prepare_scene(self, ctx: StageContext) -> None:
+        """Lay out the job's scenario before its first stage first runs (the simulator
+        spawns the garments; a real cell asks the operator), once: the record says it was,
+        so neither a retry nor a restart lays it out again over what the stages did."""
+        job, workspace = ctx.job, self.cell.workspace
+        record = job.stages[ctx.stage]
+        if (workspace is None or ctx.stage is not scenario_stages(job.scenario)[0]
+                or record.progress.get(SCENE_PROGRESS)):
+            return
+        ctx.checkpoint()
+        workspace.prepare(job.scenario, [g.value for g in job.garments], job.seed)
+        self._write_progress(job.id, ctx.stage, SCENE_PROGRESS, "prepared")
+
+    def _save(self, job_id: str, stage: Stage, state: dict[str, Any]) -> None:
+        self._write_progress(job_id, stage, STAGE_PROGRESS, dict(state))
+
+    def _write_progress(self, job_id: str, stage: Stage, key: str, value: Any) -> None:
+        def put(job: Job) -> list[NewEvent]:
+            job.updated_at = self.lifecycle.clock.now()
+            job.stages[stage].progress = {**job.stages[stage].progress, key: value}
+            return []
+
+        self.repo.update(job_id, put)
 
     def _announce(self, job_id: str, ref: ArtifactRef) -> None:
         def add(job: Job) -> list[NewEvent]:

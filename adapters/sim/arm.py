@@ -26,10 +26,21 @@ from domain.ports import Arm
 JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 # Torque limits of the Panda's joints (N·m), from Franka's datasheet.
 JOINT_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+
+
+def joint_forces(world: SimWorld) -> list[float]:
+    """The torque limits of the world's arms: the Panda's, times the square of their scale
+    (a link ``s`` times longer has ``s²`` times the inertia about its joint)."""
+    k = world.config.arm_scale ** 2
+    return [f * k for f in JOINT_FORCES]
 FINGER_OPEN_M = 0.04
 FINGER_FORCE_N = 40.0
 GRIPPER_STEPS = 60  # a quarter of a second at 1/240 s
 SETTLE_STEPS = 24
+PINCH_DEPTH_M = 0.03  # the fingertips reach this far below the tool centre
+# The fingers, 8 cm apart open, close on a patch of about 2 x 8 cm: cloth up to 2.5 cm from
+# the tool's axis ends up between them (two layers folded 1–2 cm apart, measured, both).
+PINCH_RADIUS_M = 0.025
 
 
 class SimArm(Arm):
@@ -83,7 +94,7 @@ class SimArm(Arm):
                                    for j in range(len(JOINT_NAMES))])
                 p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
                                             targetPositions=target.tolist(),
-                                            forces=list(JOINT_FORCES), physicsClientId=cid)
+                                            forces=joint_forces(self.world), physicsClientId=cid)
                 self.world.step()
                 worst = max(worst, float(np.max(np.abs(self._joints(cid, body) - target))))
                 touched |= self.contacts()
@@ -100,7 +111,7 @@ class SimArm(Arm):
         """Command the present joint angles, so the arm stays where the stop found it."""
         here = self._joints(cid, body)
         p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
-                                    targetPositions=here.tolist(), forces=list(JOINT_FORCES),
+                                    targetPositions=here.tolist(), forces=joint_forces(self.world),
                                     physicsClientId=cid)
 
     def _joints(self, cid: int, body: int) -> np.ndarray:
@@ -158,7 +169,10 @@ class SimArm(Arm):
         """Close the fingers and anchor the cloth vertices between them to the hand.
 
         PyBullet cannot pinch cloth between rigid fingers reliably, so a grasp anchors every
-        cloth vertex within the grasp radius of the fingertip centre (within 0–3 mm).
+        cloth vertex within the grasp radius of the fingertip centre (within 0–3 mm) and
+        every one in the column under it that the fingers close on (the layers of a folded
+        garment),
+        or, if there is none, the nearest one within the fingers' reach.
         """
         cid, body = self.world.cid, self.body
         hooks, self.world.grasp_hooks = self.world.grasp_hooks, []
@@ -169,9 +183,24 @@ class SimArm(Arm):
         tcp = np.array(p.getLinkState(body, PANDA_TCP_LINK, computeForwardKinematics=True,
                                       physicsClientId=cid)[4])
         radius = self.world.config.gripper_grasp_radius_m
-        caught = [(cloth, np.flatnonzero(
-            np.linalg.norm(self.world.cloth_vertices(cloth) - tcp, axis=1) <= radius))
-            for cloth in self.world.cloths]
+        verts = [(cloth, self.world.cloth_vertices(cloth)) for cloth in self.world.cloths]
+        dist = [(cloth, np.linalg.norm(v - tcp, axis=1)) for cloth, v in verts]
+        # Fingers closing down on cloth lying flat pinch every layer under them: the column
+        # under the tool centre, as deep as the fingertips reach below it.
+        column = [(np.linalg.norm(v[:, :2] - tcp[:2], axis=1) <= PINCH_RADIUS_M)
+                  & (v[:, 2] <= tcp[2]) & (v[:, 2] >= tcp[2] - PINCH_DEPTH_M) for _, v in verts]
+        caught = [(cloth, np.flatnonzero((d <= radius) | col))
+                  for (cloth, d), col in zip(dist, column, strict=True)]
+        if not any(len(near) for _, near in caught):
+            # Closing fingers pull in cloth a little beyond their centre: the nearest vertex
+            # within reach. Without this, a point between the mesh's vertices (2–3 cm apart
+            # at 500 vertices) could not be grasped at all, though real cloth is continuous.
+            reach = self.world.config.gripper_reach_m
+            nearest = [(cloth, int(np.argmin(d)), float(np.min(d))) for cloth, d in dist
+                       if len(d)]
+            best = min(nearest, key=lambda c: c[2], default=None)
+            if best is not None and best[2] <= reach:
+                caught = [(best[0], np.array([best[1]]))]
         self._drive_fingers(0.0)
         for cloth, near in caught:
             for v in near:

@@ -12,6 +12,7 @@ import numpy as np
 import pybullet as p
 
 from adapters.sim.arm import SimArm
+from adapters.sim.arm_group import SimArmGroup
 from adapters.sim.camera import (
     XTION_640,
     XTION_HEIGHT,
@@ -32,7 +33,7 @@ from domain.ports import Camera
 TOP_CAMERA_HEIGHT_M = 1.5
 """The top camera looks straight down from here: it sees 1.68 x 1.26 m at the table, so the
 whole of the 1.6 x 1.0 m table, and a garment on it, is in view."""
-ARM_BASE_CLEARANCE_M = 0.12
+FIELD_HALF_DEPTH_M = 0.38
 WRIST_JOINT = 6  # the Panda's last joint
 WRIST_FORCE_NM = 12.0
 WRIST_SETTLE_STEPS = 60  # a quarter of a second for the hanging garment to stop swinging
@@ -59,8 +60,10 @@ class SimCell:
         view = np.array([XTION_WIDTH / XTION_640.fx, XTION_HEIGHT / XTION_640.fy]) * (
             TOP_CAMERA_HEIGHT_M / 2)
         field = np.minimum(np.array(config.table_size_m) / 2, view)
-        # Keep garments off the band where the arms' bases stand, which hides them from above.
-        field[1] = min(field[1], abs(config.arm_base_y_m) - ARM_BASE_CLEARANCE_M)
+        # Garments keep to the middle 76 cm of the table's depth, where they lay when the arms
+        # stood at its edge (their bases hid the band behind): the scenes, and so the
+        # perception's data sets, stay as they were.
+        field[1] = min(field[1], FIELD_HALF_DEPTH_M)
         self.workspace = SimWorkspace(self.world, self.arms, mesh_vertices=mesh_vertices,
                                       field_half_m=(float(field[0]), float(field[1])),
                                       tshirt_mesh=tshirt_mesh)
@@ -134,7 +137,8 @@ class SimCell:
         """The domain's view of this cell: its ports, no ground truth."""
         cameras: dict[str, Camera] = dict(self.cameras)
         return Cell(name=self.name, adapters="sim", cameras=cameras,
-                    arms=dict(self.arms), planner=self.planner, workspace=self.workspace)
+                    arms=dict(self.arms), planner=self.planner,
+                    together=SimArmGroup(self.world, self.arms), workspace=self.workspace)
 
     def close(self) -> None:
         self.planner.close()

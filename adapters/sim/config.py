@@ -25,9 +25,18 @@ class SimConfig:
     light_direction: tuple[float, float, float] = (0.4, -0.6, 1.0)
     # The two arms stand side by side behind the near edge of the table, facing +y
     # (thesis §4.1: the CloPeMa testbed's arms are mounted on a common torso).
-    arm_base_x_m: float = 0.30
-    arm_base_y_m: float = -0.50
+    arm_base_x_m: float = 0.45  # 0.30 for Pandas at their own size: bases 1.5 x as far apart
+    # 20 cm behind the table's near edge: the scaled arms cannot reach the table right in
+    # front of their bases with the tool pointing down (0.5 m, at the edge, left a dead
+    # zone 35 cm deep over the table).
+    arm_base_y_m: float = -0.70
+    # The Pandas are scaled up half as much again (1.3 m reach) to stand in for CloPeMa's
+    # arms (1.4 m): at their own 0.85 m they reach only the near 70 cm of the 1 m deep
+    # table, and most spread garments could not be folded at all (measured: 4 of 6 towels
+    # had a grasp point or its mirror image out of reach).
+    arm_scale: float = 1.5
     arm_force_n: float = 87.0  # the Panda's joint torque limit for joints 1–4, in N·m
     tracking_tolerance_rad: float = 0.05
     gripper_grasp_radius_m: float = 0.015
+    gripper_reach_m: float = 0.03
     seed: int = 0

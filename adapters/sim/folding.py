@@ -47,7 +47,6 @@ fold, :func:`fold_with_arms`, is the robot's.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -59,16 +58,16 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from adapters.sim.arm import JOINT_FORCES, SETTLE_STEPS, SimArm
+from adapters.sim.arm_group import execute_together
 from adapters.sim.barycentric import cover
 from adapters.sim.garment import SimGarment
 from adapters.sim.ground_truth import project
-from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
+from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import InvalidInput, PlanningFailed
 from domain.frames import RgbdFrame
 from domain.garments import GarmentCategory
 from domain.geometry import Pose
-from domain.motion import Execution, Trajectory
+from domain.motion import Execution
 from domain.planning.gfold import (
     PEAK_HEIGHT_M,
     gfold_waypoints,
@@ -282,62 +281,6 @@ class FoldResult:
     executions: list[Execution] = field(default_factory=list)
 
 
-def execute_together(world: SimWorld, arms: dict[str, SimArm],
-                     trajectories: dict[str, Trajectory], *, time_scale: float = 1.0
-                     ) -> dict[str, Execution]:
-    """Drive several arms at once, in lock-step: every physics step advances every arm.
-
-    The trajectories are stretched to the longest one's duration (so both grasped points
-    arrive together, as one cloth edge), and compressed by ``time_scale`` (< 1 is faster).
-    ``SimArm.execute`` steps the world itself, so two arms cannot share it; this writes
-    both arms' position targets with the same joint torque limits, then steps once.
-    """
-    cid, dt = world.cid, world.config.time_step_s
-    durations = {n: max(t.duration_s, dt) for n, t in trajectories.items()}
-    total = max(durations.values()) * time_scale
-    steps = max(1, math.ceil(total / dt))
-    norm = {n: (t.times - t.times[0]) / durations[n] for n, t in trajectories.items()}
-    worst = dict.fromkeys(trajectories, 0.0)
-    touched: dict[str, set[str]] = {n: set() for n in trajectories}
-    started = time.perf_counter()
-    stopped = False
-    with contextlib.ExitStack() as moving:
-        for name in trajectories:
-            moving.enter_context(arms[name].motion())
-        for k in range(steps + SETTLE_STEPS):
-            if any(arms[n].stop_requested for n in trajectories):
-                # One arm stopped stops both: they hold one cloth between them.
-                for n in trajectories:
-                    arms[n].hold()
-                stopped = True
-                break
-            s = min(k + 1, steps) / steps
-            targets = {name: np.array([np.interp(s, norm[name], traj.positions[:, j])
-                                       for j in range(traj.positions.shape[1])])
-                       for name, traj in trajectories.items()}
-            for name, target in targets.items():
-                p.setJointMotorControlArray(world.arms[name], PANDA_ARM_JOINTS,
-                                            p.POSITION_CONTROL, targetPositions=target.tolist(),
-                                            forces=list(JOINT_FORCES), physicsClientId=cid)
-            world.step()
-            if k == steps - 1 or k % 8 == 0:  # sampled: reading joints and contacts costs
-                for name, target in targets.items():
-                    worst[name] = max(worst[name], float(np.max(np.abs(
-                        _joints(world, name) - target))))
-                    touched[name] |= arms[name].contacts()
-    tol = world.config.tracking_tolerance_rad
-    out = {}
-    for name, traj in trajectories.items():
-        final = float(np.max(np.abs(_joints(world, name) - traj.positions[-1])))
-        done = final <= tol and not stopped
-        message = "stopped" if stopped else ("" if done else f"final error {final:.3f} rad")
-        out[name] = Execution(completed=done, stopped=stopped,
-                              duration_s=time.perf_counter() - started, message=message,
-                              max_tracking_error_rad=worst[name],
-                              collisions=tuple(sorted(touched[name])))
-    return out
-
-
 def _require_done(executions: dict[str, Execution]) -> None:
     """Raise ``PlanningFailed`` for a motion that was stopped, did not arrive, or met the
     other arm: the fold does not go on from there."""
@@ -346,11 +289,6 @@ def _require_done(executions: dict[str, Execution]) -> None:
         if e.stopped or not e.completed or others:
             why = e.message or f"{name} touched {', '.join(sorted(others))}"
             raise PlanningFailed(f"the {name} arm's fold motion failed: {why}")
-
-
-def _joints(world: SimWorld, arm: str) -> npt.NDArray[np.float64]:
-    states = p.getJointStates(world.arms[arm], PANDA_ARM_JOINTS, physicsClientId=world.cid)
-    return np.array([s[0] for s in states])
 
 
 def _assign_arms(points: Points3) -> list[str]:

@@ -141,7 +141,10 @@ def sample_cloth_params(
         # Capped by mass: the lightest T-shirts (56-64 g) with the stiffest springs blew up
         # when lifted (stiffness/mass above ~800/kg at dt = 1/240 s).
         elastic_stiffness=min(float(rng.uniform(30.0, 60.0)), MAX_STIFFNESS_PER_KG * mass),
-        bending_stiffness=float(rng.uniform(1.0, 4.0)),
+        # Soft bending springs: with 1-4, a fold's crease sprang open when the next fold lifted
+        # the cloth (a towel folded in half reopened to 1.4 times its folded area); fabric
+        # creases rather than springing back.
+        bending_stiffness=float(rng.uniform(0.1, 0.4)),
         damping=float(rng.uniform(0.05, 0.15)),
         friction=float(rng.uniform(0.5, 0.9)),
     )

@@ -64,12 +64,16 @@ class SimPlanner(Planner):
 
     # -- the port ---------------------------------------------------------------------------
 
-    def cartesian(self, arm: str, waypoints: Sequence[Pose]) -> Trajectory:
-        """Joint path through ``waypoints``, densified to 1 cm; raises ``IkFailed``."""
+    def cartesian(self, arm: str, waypoints: Sequence[Pose],
+                  start: Sequence[float] | None = None) -> Trajectory:
+        """Joint path through ``waypoints``, densified to 1 cm, from the arm's joints or
+        ``start``; raises ``IkFailed``."""
         if not waypoints:
             raise IkFailed("a Cartesian path needs at least one waypoint")
         self._sync()
-        q = self._live_joints(arm)
+        q = self._live_joints(arm) if start is None else np.asarray(start, dtype=np.float64)
+        if q.shape != (len(PANDA_ARM_JOINTS),):
+            raise IkFailed(f"a start of {q.shape} joints for a {len(PANDA_ARM_JOINTS)}-joint arm")
         start_tcp = self._fk(arm, q)
         poses = _densify([start_tcp, *waypoints], CARTESIAN_STEP_M)
         path = [q]

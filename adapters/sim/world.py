@@ -159,7 +159,8 @@ class SimWorld:
         urdf = self._panda_urdf()
         for name, bx in (("left", -x), ("right", x)):
             body = p.loadURDF(urdf, basePosition=[bx, y, 0], baseOrientation=facing,
-                              useFixedBase=True, physicsClientId=cid)
+                              useFixedBase=True, globalScaling=self.config.arm_scale,
+                              physicsClientId=cid)
             for j, q in zip(PANDA_ARM_JOINTS, PANDA_HOME, strict=True):
                 p.resetJointState(body, j, q, physicsClientId=cid)
             for j in PANDA_FINGER_JOINTS:

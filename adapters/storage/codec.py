@@ -61,6 +61,7 @@ def record_row(job_id: str, rec: StageRecord) -> dict[str, Any]:
         "message": rec.message,
         "measurements": dict(rec.measurements),
         "artifacts": [_artifact_json(a) for a in rec.artifacts],
+        "progress": dict(rec.progress),
     }
 
 
@@ -87,6 +88,7 @@ def to_record(row: RowMapping) -> StageRecord:
         message=row["message"],
         measurements=dict(row["measurements"] or {}),
         artifacts=[_artifact(a) for a in row["artifacts"] or []],
+        progress=dict(row["progress"] or {}),
     )
 
 

@@ -95,6 +95,7 @@ stage_records = Table(
     Column("message", Text, nullable=True),
     Column("measurements", JSON, nullable=False),
     Column("artifacts", JSON, nullable=False),
+    Column("progress", JSON, nullable=True),
 )
 
 stage_attempts = Table(

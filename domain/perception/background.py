@@ -190,6 +190,8 @@ def gmm_density(weights: npt.NDArray[np.float64], means: npt.NDArray[np.float64]
     det = np.linalg.det(covariances)  # (K,)
     norm = weights / np.sqrt((2 * np.pi) ** 3 * det)  # (K,)
     total = np.zeros(len(flat), dtype=np.float64)
+    if len(flat) == 0:  # cv2.transform returns None on an empty array
+        return total.reshape(x.shape[:-1])
     for j in range(len(weights)):  # K is 3 to 5: a loop over components, not pixels
         u = np.linalg.cholesky(inv[j]).T  # Σ⁻¹ = Uᵀ U, so (x-μ)ᵀ Σ⁻¹ (x-μ) = |U(x-μ)|²
         affine = np.hstack([u, -(u @ means[j])[:, None]]).astype(np.float32)

@@ -11,15 +11,13 @@ import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-import numpy as np
-import numpy.typing as npt
-
 from domain.errors import InvalidInput
 from domain.frames import Intrinsics, Transform
 from domain.perception.background import BackgroundModel, Image
 from domain.perception.contour import Contour, Mask, garment_contour
 from domain.perception.matching import Method, match
 from domain.perception.polygon_model import Polygon, PolygonalModel
+from domain.perception.projection import pixels_to_table
 from domain.perception.segmentation import GRABCUT_SCALE, segment
 from domain.perception.simplify import simplify_closed
 
@@ -128,21 +126,20 @@ def perceive_spread(image: Image, background: BackgroundModel,
     return SpreadPose(fits[0], mask, contour, timings, fits)
 
 
-def pixels_to_table(points: npt.ArrayLike, intrinsics: Intrinsics, camera_to_world: Transform,
-                    table_z: float = 0.0) -> npt.NDArray[np.float64]:
-    """(K, 2) pixels → (K, 3) world metres where their rays meet the table plane z = table_z.
+@dataclass(frozen=True)
+class SpreadPerception:
+    """What the spread-garment perception needs of a cell: its table's colour model and the
+    polygonal models of the garments it folds (thesis §3.1, §3.3)."""
 
-    The camera looks along +z with x right and y down (ARCHITECTURE "Units and frames").
-    """
-    px = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    k = intrinsics
-    rays = np.stack([(px[:, 0] - k.cx) / k.fx, (px[:, 1] - k.cy) / k.fy,
-                     np.ones(len(px))], axis=1)
-    rot, origin = camera_to_world[:3, :3], camera_to_world[:3, 3]
-    dirs = rays @ rot.T
-    if np.any(np.abs(dirs[:, 2]) < 1e-9):
-        raise InvalidInput("a pixel's ray runs parallel to the table")
-    scale = (table_z - origin[2]) / dirs[:, 2]
-    if np.any(scale <= 0):
-        raise InvalidInput("the table plane lies behind the camera")
-    return np.asarray(origin + scale[:, None] * dirs, dtype=np.float64)
+    background: BackgroundModel
+    models: Mapping[str, PolygonalModel]
+    method: Method = "global"
+
+    @classmethod
+    def shipped(cls) -> SpreadPerception:
+        """The models and the simulated table's background shipped with the package."""
+        from domain.perception.data import BACKGROUND_FILE, MODELS_FILE, read_shipped
+        from domain.perception.polygon_model import models_from_dict
+
+        return cls(BackgroundModel.from_dict(read_shipped(BACKGROUND_FILE)),
+                   models_from_dict(read_shipped(MODELS_FILE)))

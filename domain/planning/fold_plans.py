@@ -52,6 +52,23 @@ class Fold:
 Planner = Callable[[tuple[str, ...], Polygon], Fold]
 
 
+def fold_options(category: GarmentCategory | str, index: int, names: Sequence[str],
+                 polygon: npt.ArrayLike) -> list[Fold]:
+    """Fold ``index`` as :func:`plan_fold` plans it, then the alternatives that leave the
+    garment folded as well, in order of preference: the cell tries the next when the arms
+    cannot reach the first (a towel too long to fold end over end is folded across its
+    width first)."""
+    first = plan_fold(category, index, names, polygon)
+    cat = GarmentCategory(category)
+    out = [first]
+    for alternative in _ALTERNATIVES.get(cat, {}).get(index, ()):
+        try:
+            out.append(alternative(tuple(names), np.asarray(polygon, dtype=np.float64)))
+        except PlanningFailed:
+            continue
+    return out
+
+
 def fold_count(category: GarmentCategory | str) -> int:
     """How many folds the category's sequence has."""
     return len(_SEQUENCES[GarmentCategory(category)])
@@ -130,10 +147,13 @@ def _mid(p: Point, q: Point) -> Point:
 
 # -- the sequences ------------------------------------------------------------------------
 
-def _half_across_longer(label: str) -> Planner:
-    """A four-cornered outline (a towel, folded or not) in half across its longer sides,
-    the half nearer the robot (lower y) folded over the other (§3.8: the two corners sharing
-    a shorter hem are grasped, the axis joins the centres of the longer ones)."""
+def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
+    """A four-cornered outline (a towel, folded or not) in half across its longer sides
+    (§3.8: the two corners sharing a shorter hem are grasped, the axis joins the centres of
+    the longer ones): the half nearer the robot (lower y) folded over the other, or, once
+    folded, the half whose hem is an open edge rather than a crease. ``shorter``:
+    across the shorter sides instead, for a towel too long for the arms to carry a corner
+    from one end to the other."""
 
     def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
         if len(poly) != 4:
@@ -141,11 +161,17 @@ def _half_across_longer(label: str) -> Planner:
                                  f"{len(poly)} vertices")
         edge = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
         # The longer sides: edges 1 and 3, or 0 and 2.
-        k = 1 if edge[1] + edge[3] >= edge[0] + edge[2] else 0
+        k = 1 if (edge[1] + edge[3] >= edge[0] + edge[2]) != shorter else 0
         m1 = _mid(poly[k], poly[k + 1])
         m2 = _mid(poly[k + 2], poly[(k + 3) % 4])
-        halves = [(poly[k + 1], poly[k + 2]), (poly[(k + 3) % 4], poly[k])]
-        near = min(halves, key=lambda h: h[0][1] + h[1][1])
+        ends = [(k + 1, k + 2), ((k + 3) % 4, k)]
+        # A folded towel is held at its open edge, where a gripper pinches every layer
+        # together (at the crease it takes hold of the fold and opens it); an unfolded one
+        # by the half nearer the robot.
+        open_ends = [e for e in ends if not any(names[i].startswith("fold-") for i in e)]
+        chosen = open_ends if len(open_ends) == 1 else ends
+        i, j = min(chosen, key=lambda e: poly[e[0]][1] + poly[e[1]][1])
+        near = (poly[i], poly[j])
         return _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near)
 
     return plan
@@ -213,9 +239,13 @@ def _bottom_over_top(names: tuple[str, ...], poly: Polygon) -> Fold:
                         bottom, "bottom over top", hem)
 
 
+class NoFoldSequence(PlanningFailed):
+    """The category has no fold sequence (yet): no attempt will plan one."""
+
+
 def _no_plan(names: tuple[str, ...], poly: Polygon) -> Fold:
-    raise PlanningFailed("no fold sequence for long-sleeved shirts yet: their sleeves must be "
-                         "folded along the side, which is not planned")
+    raise NoFoldSequence("no fold sequence for long-sleeved shirts yet: their sleeves must "
+                         "be folded along the side, which is not planned")
 
 
 _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
@@ -229,3 +259,9 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
                              _bottom_over_top),
     GarmentCategory.SHIRT: (_no_plan,),
 }
+
+_ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
+    GarmentCategory.TOWEL: {0: (_half_across_longer("in half across", shorter=True),),
+                            1: (_half_across_longer("in half again, across", shorter=True),)},
+}
+"""Per category and fold: the alternatives :func:`fold_options` offers after the first."""

@@ -111,6 +111,37 @@ def approach_orientations(count: int = 5, spread_rad: float = math.radians(60.0)
     return [_yawed(TOOL_DOWN, base + o) for o in offsets]
 
 
+def tilted(q: Quaternion, tilt_rad: float) -> Quaternion:
+    """``q`` (a tool pointing down) tilted by ``tilt_rad`` about its own closing axis (tool
+    y, along which the fingers close), so both fingertips stay level with the table while
+    the tool leans (§3.9's approach directions: a leaning wrist reaches further). For
+    ``TOOL_DOWN`` a positive tilt leans the tool's tip towards +y, away from the robot."""
+    closing = _rotate(q, (0.0, 1.0, 0.0))
+    half = tilt_rad / 2.0
+    r = (*(math.sin(half) * closing), math.cos(half))
+    return _multiply((float(r[0]), float(r[1]), float(r[2]), float(r[3])), q)
+
+
+def _rotate(q: Quaternion, v: tuple[float, float, float]) -> npt.NDArray[np.float64]:
+    """``v`` (3,) turned by the unit quaternion ``q``."""
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    vec = np.asarray(v, dtype=np.float64)
+    out: npt.NDArray[np.float64] = (2.0 * np.dot(u, vec) * u + (w * w - np.dot(u, u)) * vec
+                                    + 2.0 * w * np.cross(u, vec))
+    return out
+
+
+def _multiply(a: Quaternion, b: Quaternion) -> Quaternion:
+    """The rotation ``b`` followed by ``a`` (Hamilton product a ⊗ b, (x, y, z, w))."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
 def _yawed(q: Quaternion, yaw: float) -> Quaternion:
     """``q`` turned by ``yaw`` about the world's vertical (the rotation applied after q)."""
     cz, sz = math.cos(yaw / 2), math.sin(yaw / 2)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from adapters.sim.arm import SimArm
+from adapters.sim.arm_group import execute_together
 from adapters.sim.config import SimConfig
-from adapters.sim.folding import execute_together
 from adapters.sim.planner import SimPlanner
 from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import IkFailed, PlanningFailed

@@ -90,7 +90,8 @@ def test_a_folded_scene_folds_once_or_twice_and_keeps_every_layer_in_one_piece(s
 
 
 def test_a_scripted_gfold_folds_a_towel_in_half(sim):
-    sim.workspace.prepare(Scenario.SPREAD, ["towel"], 8)  # a 31 x 37 cm towel, in reach
+    # A towel both arms reach with the tool pointing straight down, as this fold holds it.
+    sim.workspace.prepare(Scenario.SPREAD, ["towel"], 3)
     garment = sim.workspace.garments[0]
     lm = sim.truth.landmarks_world()
     grasp = [garment.mesh.landmarks["corner-2"], garment.mesh.landmarks["corner-3"]]

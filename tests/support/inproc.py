@@ -352,7 +352,11 @@ class InProcessCell:
         stage_settings: Mapping[Stage, StageSettings] | None = None,
         max_body_bytes: int = 64 * 1024,
         max_page: int = 100,
+        cell: Cell | None = None,
+        registry: StageRegistry | None = None,
     ) -> None:
+        """``cell`` and ``registry``: a real cell (the simulated one) and the real stage
+        handlers, instead of the recording arms and the scripted stages."""
         self.root = root
         self.script = script or StageScript()
         self.engine = make_engine(f"sqlite:///{root / 'foldcell.db'}")
@@ -360,11 +364,11 @@ class InProcessCell:
         self.repo = SqlJobRepository(self.engine)
         self.artifacts = FileArtifactStore(root / "artifacts")
         self.arms = {"left": RecordingArm("left"), "right": RecordingArm("right")}
-        self.cell = Cell(name=name, adapters="sim", arms=dict(self.arms))
+        self.cell = cell or Cell(name=name, adapters="sim", arms=dict(self.arms))
         self.wakeup = Wakeup()
         self.link = ThreadWorkerLink(self.cell, self.wakeup)
         self.hub = EventHub()
-        self.registry = self.script.registry()
+        self.registry = registry or self.script.registry()
         self.lifecycle = JobLifecycle(cell=name, repo=self.repo, registry=self.registry,
                                       clock=StrictlyIncreasingClock(), notifier=self.hub,
                                       worker=self.link)

@@ -73,3 +73,10 @@ def test_a_model_survives_its_readable_form_and_a_corrupt_one_is_refused():
         BackgroundModel.from_dict(broken)
     with pytest.raises(InvalidInput, match="format"):
         BackgroundModel.from_dict({"weights": [1.0]})
+
+
+def test_the_density_of_no_colours_is_empty() -> None:
+    from domain.perception.background import gmm_density
+
+    out = gmm_density(np.array([1.0]), np.zeros((1, 3)), np.eye(3)[None], np.zeros((0, 3)))
+    assert out.shape == (0,)

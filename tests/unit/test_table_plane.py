@@ -7,7 +7,7 @@ import pytest
 
 from domain.errors import InvalidInput
 from domain.frames import Intrinsics
-from domain.perception.spread_pose import pixels_to_table
+from domain.perception.projection import pixels_to_table
 
 K = Intrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0)
 

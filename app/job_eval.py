@@ -1,0 +1,348 @@
+"""``foldcell eval jobs``: whole jobs on the simulated cell, in-process, scored from the
+simulator's ground truth (issue 5; the analogue of thesis Table 4.2).
+
+The jobs run through the real store (a temporary SQLite file), FSM, runner and stage
+handlers; only the HTTP API and the worker process are left out. Ground truth is read only
+to score: when the workspace lays a garment out, its mesh and landmarks are recorded; after
+the job, the garment's silhouette seen from above is compared with the silhouette the
+category's fold sequence should have given (planned on the true landmarks, folded virtually),
+and its landmarks with where those folds should have put them.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from rich.table import Table
+
+from adapters.sim.cell import SimCell
+from adapters.storage.artifacts import FileArtifactStore
+from adapters.storage.engine import make_engine
+from adapters.storage.migrate import upgrade
+from adapters.storage.repository import SqlJobRepository
+from adapters.system_clock import SystemClock
+from app.bootstrap import build_registry, sim_cell, stage_settings
+from app.settings import Settings
+from domain.cell_info import DeviceInfo
+from domain.errors import FoldcellError, InvalidInput
+from domain.garments import LANDMARKS, GarmentCategory
+from domain.jobs import JobStatus, Scenario, Stage
+from domain.perception.fold_check import iou
+from domain.perception.folded_model import fold_polygon
+from domain.planning.fold_plans import fold_count, fold_options
+from domain.planning.gfold import signed_distance
+from domain.ports import EventNotifier, WorkerLink, Workspace
+from state_machine.lifecycle import JobLifecycle
+from state_machine.runner import JobRunner
+from state_machine.signals import Wakeup
+
+SUCCESS_IOU = 0.8
+"""A job succeeds when its final silhouette overlaps the ideal one by at least this much."""
+RASTER_M = 0.0025
+"""Silhouettes are compared on a grid of 2.5 mm cells, seen from above."""
+
+CAUSES = {
+    "perception_failed": "pose estimation",
+    "fold_check_failed": "pose estimation",
+    "ik_failed": "IK",
+    "plan_failed": "planning",
+    "grasp_failed": "grasp",
+}
+"""Stage failure codes by the failure causes of thesis Table 4.2; a job that ends ``done``
+below :data:`SUCCESS_IOU`, or whose fold did not take effect, counts as a slip."""
+
+Points2 = npt.NDArray[np.float64]
+"""(N, 2) metres on the table plane."""
+
+
+@dataclass
+class GarmentStart:
+    """The garment as the workspace laid it out: mesh vertices, triangles, landmarks."""
+
+    category: GarmentCategory
+    xy: Points2
+    triangles: npt.NDArray[np.int64]
+    landmarks: dict[str, npt.NDArray[np.float64]]
+    vertex_of: dict[str, int]
+
+
+@dataclass
+class JobScore:
+    """One evaluated job."""
+
+    index: int
+    seed: int
+    category: str
+    status: str
+    code: str | None
+    message: str
+    wall_s: float
+    perception_s: float
+    """Seconds of perception and planning (IK, RRT-Connect) over the fold stage's attempts."""
+    folds: int
+    iou: float | None = None
+    landmark_error_m: float | None = None
+    cause: str | None = None
+    attempts: list[str] = field(default_factory=list)
+    """Why each attempt of the fold stage ended, when not in success."""
+
+    @property
+    def success(self) -> bool:
+        return self.status == "done" and self.iou is not None and self.iou >= SUCCESS_IOU
+
+
+@dataclass
+class EvalReport:
+    """Every job's score, and the tallies of Table 4.2."""
+
+    jobs: list[JobScore] = field(default_factory=list)
+
+    def by_category(self) -> dict[str, list[JobScore]]:
+        out: dict[str, list[JobScore]] = {}
+        for j in self.jobs:
+            out.setdefault(j.category, []).append(j)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        def tally(jobs: Sequence[JobScore]) -> dict[str, Any]:
+            failures = Counter(j.cause or "unknown" for j in jobs if not j.success)
+            return {"success": sum(j.success for j in jobs), "total": len(jobs),
+                    "failures": dict(sorted(failures.items()))}
+
+        per = {c: tally(js) for c, js in self.by_category().items()}
+        wall = [j.wall_s for j in self.jobs]
+        perception = [j.perception_s for j in self.jobs]
+        return {
+            "categories": per,
+            "overall": tally(self.jobs),
+            "mean_wall_s": round(float(np.mean(wall)), 2) if wall else None,
+            "perception_share": (round(float(np.sum(perception) / np.sum(wall)), 4)
+                                 if wall and np.sum(wall) > 0 else None),
+            "jobs": [{"index": j.index, "seed": j.seed, "category": j.category,
+                      "status": j.status, "code": j.code, "cause": j.cause,
+                      "iou": None if j.iou is None else round(j.iou, 3),
+                      "landmark_error_m": (None if j.landmark_error_m is None
+                                           else round(j.landmark_error_m, 4)),
+                      "folds": j.folds, "wall_s": round(j.wall_s, 2),
+                      "perception_s": round(j.perception_s, 3), "message": j.message}
+                     for j in self.jobs],
+        }
+
+
+# -- the in-process service ---------------------------------------------------------------
+
+class _Quiet(EventNotifier):
+    def notify(self, job_id: str | None) -> None:
+        pass
+
+
+class _NoWorker(WorkerLink):
+    def __init__(self, runner: Callable[[], JobRunner | None]) -> None:
+        self._runner = runner
+
+    def wake(self) -> None:
+        pass
+
+    def halt(self, job_id: str | None) -> None:
+        runner = self._runner()
+        if runner is not None:
+            runner.halt(job_id)
+
+    def release(self, job_id: str | None) -> None:
+        runner = self._runner()
+        if runner is not None:
+            runner.release(job_id)
+
+    def alive(self) -> bool:
+        return True
+
+    def devices(self) -> list[DeviceInfo]:
+        return []
+
+
+class RecordingWorkspace(Workspace):
+    """The simulated workspace, recording the garment it lays out (for scoring only)."""
+
+    def __init__(self, sim: SimCell) -> None:
+        self.sim = sim
+        self.start: GarmentStart | None = None
+
+    def prepare(self, scenario: Scenario, garments: Sequence[str], seed: int | None) -> None:
+        self.sim.workspace.prepare(scenario, garments, seed)
+        self.start = garment_start(self.sim)
+
+    def reset(self) -> None:
+        self.sim.workspace.reset()
+
+
+def garment_start(sim: SimCell) -> GarmentStart:
+    """The scene's one garment as it lies now (ground truth)."""
+    garment = sim.workspace.garments[0]
+    verts = garment.vertices(sim.world)
+    marks = {n: np.asarray(v, dtype=np.float64) for n, v in garment.landmarks(sim.world).items()}
+    vertex_of = {n: int(np.argmin(np.linalg.norm(verts - p, axis=1))) for n, p in marks.items()}
+    return GarmentStart(garment.category, verts[:, :2].copy(),
+                        np.asarray(garment.mesh.triangles, dtype=np.int64), marks, vertex_of)
+
+
+# -- scoring --------------------------------------------------------------------------------
+
+def ideal_fold(start: GarmentStart, options: Sequence[int] = ()
+               ) -> tuple[Points2, dict[str, npt.NDArray[np.float64]]]:
+    """The mesh's vertices (V, 2) and the landmarks after the category's folds, planned on
+    the true landmarks and made virtually (each fold mirrors its folded side). ``options``:
+    which of :func:`fold_options` the cell made at each fold (the first by default)."""
+    cat = start.category
+    names = list(LANDMARKS[cat])
+    poly = np.array([start.landmarks[n][:2] for n in names])
+    xy = start.xy.copy()
+    for k in range(fold_count(cat)):
+        choices = fold_options(cat, k, names, poly)
+        fold = choices[min(options[k], len(choices) - 1) if k < len(options) else 0]
+        d = fold.direction
+        side = np.sign(signed_distance(np.stack(fold.grasps), fold.start,
+                                       np.append(d, 0.0)).mean())
+        dist = signed_distance(xy, fold.start, np.append(d, 0.0))
+        moving = dist * side > 0
+        normal = np.array([-d[1], d[0]])
+        xy[moving] -= 2.0 * dist[moving, None] * normal
+        folded, origin = fold_polygon(poly, fold.start, fold.end)
+        names = [names[i] if i >= 0 else f"fold-{k + 1}-{'start' if i == -1 else 'end'}"
+                 for i in origin]
+        poly = folded
+    marks = {n: xy[v] for n, v in start.vertex_of.items()}
+    return xy, marks
+
+
+def silhouette_iou(a: Points2, b: Points2, triangles: npt.NDArray[np.int64]) -> float:
+    """IoU of the silhouettes seen from above of one mesh at vertices ``a`` and ``b``."""
+    lo = np.minimum(a.min(axis=0), b.min(axis=0)) - 0.02
+    hi = np.maximum(a.max(axis=0), b.max(axis=0)) + 0.02
+    shape = (int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1)
+
+    def raster(xy: Points2) -> npt.NDArray[np.bool_]:
+        img = np.zeros(shape, dtype=np.uint8)
+        pts = np.round((xy - lo) / RASTER_M * 16).astype(np.int32)
+        # One triangle at a time: fillPoly given them all fills their overlaps (the layers of
+        # a fold) by parity, and leaves holes there.
+        for tri in pts[triangles]:
+            cv2.fillConvexPoly(img, tri, 1, shift=4)
+        return img.astype(bool)
+
+    return iou(raster(a), raster(b))
+
+
+def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
+          ) -> tuple[float, float]:
+    """(IoU with the ideal folded silhouette, mean landmark error in metres) of the garment
+    as it lies now, ``options`` as in :func:`ideal_fold`."""
+    ideal_xy, ideal_marks = ideal_fold(start, options)
+    now = sim.workspace.garments[0].vertices(sim.world)[:, :2]
+    errors = [float(np.linalg.norm(now[v] - ideal_marks[n]))
+              for n, v in start.vertex_of.items()]
+    return silhouette_iou(now, ideal_xy, start.triangles), float(np.mean(errors))
+
+
+# -- running --------------------------------------------------------------------------------
+
+def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
+             categories: Sequence[GarmentCategory],
+             on_job: Callable[[JobScore], None] = lambda s: None,
+             artifacts_dir: Path | None = None) -> EvalReport:
+    """Run ``count`` jobs, job i on category ``categories[i % len]`` with seed ``seed + i``;
+    the stages' artifacts are kept in ``artifacts_dir`` when given."""
+    if count < 1:
+        raise InvalidInput("evaluate at least one job")
+    if not categories:
+        raise InvalidInput("name at least one category")
+    report = EvalReport()
+    with tempfile.TemporaryDirectory(prefix="foldcell-eval-") as tmp:
+        engine = make_engine(f"sqlite:///{Path(tmp) / 'jobs.db'}")
+        upgrade(engine)
+        repo = SqlJobRepository(engine)
+        artifacts = FileArtifactStore(artifacts_dir or Path(tmp) / "artifacts")
+        sim = sim_cell(settings).connect()
+        try:
+            workspace = RecordingWorkspace(sim)
+            cell = sim.cell()
+            cell.workspace = workspace
+            runner: JobRunner | None = None
+            lifecycle = JobLifecycle(cell=cell.name, repo=repo,
+                                     registry=build_registry(settings), clock=SystemClock(),
+                                     notifier=_Quiet(), worker=_NoWorker(lambda: runner))
+            runner = JobRunner(lifecycle=lifecycle, cell=cell, artifacts=artifacts,
+                               stage_settings=stage_settings(settings), wakeup=Wakeup())
+            for i in range(count):
+                category = categories[i % len(categories)]
+                job, _ = lifecycle.submit(scenario, [category], seed + i)
+                t0 = time.perf_counter()
+                runner.run(job.id)
+                wall = time.perf_counter() - t0
+                job = repo.get(job.id)
+                record = job.stages[Stage.FOLD]
+                attempts = [e.data for e in repo.events_after(job.id, 0, 1000)
+                            if e.type.value == "stage" and e.data.get("outcome_code")]
+                m = record.measurements
+                result = JobScore(
+                    index=i, seed=seed + i, category=category.value,
+                    status=job.status.value, code=job.failure_code,
+                    message=job.failure_message or record.message or "", wall_s=wall,
+                    perception_s=(float(m.get("perception_s", 0.0))
+                                  + float(m.get("planning_s", 0.0))),
+                    folds=int(m.get("folds", 0)),
+                    attempts=[f"{a['outcome_code']}: {a['message']}" for a in attempts])
+                if workspace.start is not None and job.status is JobStatus.DONE:
+                    try:
+                        made = record.progress.get("stage", {}).get("options", [])
+                        result.iou, result.landmark_error_m = score(sim, workspace.start, made)
+                    except FoldcellError as exc:
+                        result.message = f"not scored: {exc.message}"
+                if not result.success:
+                    slipped = (job.status is JobStatus.DONE
+                               or "did not take effect" in result.message)
+                    result.cause = "slip" if slipped else CAUSES.get(result.code or "",
+                                                                     result.code or "unknown")
+                report.jobs.append(result)
+                on_job(result)
+                workspace.start = None
+        finally:
+            sim.close()
+            engine.dispose()
+    return report
+
+
+def tables(report: EvalReport) -> list[Table]:
+    """The analogue of thesis Table 4.2 (successes per category), the failure causes, and
+    the time per job."""
+    data = report.to_json()
+    per = Table(title=f"{data['overall']['total']} jobs: success (final IoU >= {SUCCESS_IOU})")
+    for col in ("category", "success", "total", "rate", "mean IoU", "mean landmark error (cm)"):
+        per.add_column(col)
+    for cat, jobs in [*report.by_category().items(), ("all", report.jobs)]:
+        done = sum(j.success for j in jobs)
+        ious = [j.iou for j in jobs if j.iou is not None]
+        errs = [j.landmark_error_m for j in jobs if j.landmark_error_m is not None]
+        per.add_row(cat, str(done), str(len(jobs)), f"{100 * done / len(jobs):.0f} %",
+                    f"{np.mean(ious):.2f}" if ious else "-",
+                    f"{100 * np.mean(errs):.1f}" if errs else "-")
+    causes = Table(title="failure causes")
+    causes.add_column("cause")
+    causes.add_column("jobs")
+    for cause, n in sorted(data["overall"]["failures"].items(), key=lambda kv: -kv[1]):
+        causes.add_row(cause, str(n))
+    timing = Table(title="time per job")
+    for col in ("mean wall (s)", "perception and planning share"):
+        timing.add_column(col)
+    share = data["perception_share"]
+    timing.add_row(f"{data['mean_wall_s']:.1f}" if data["mean_wall_s"] is not None else "-",
+                   f"{100 * share:.1f} %" if share is not None else "-")
+    return [per, causes, timing]

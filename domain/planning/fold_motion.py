@@ -1,0 +1,146 @@
+"""A planned fold turned into tool poses for the arms (thesis §3.8–3.9).
+
+Each grasp point goes to the arm on its side of the table (the right arm takes the point
+further to +x). An arm approaches from above, descends to the cloth, closes, follows its
+g-fold path over the axis (:func:`~domain.planning.gfold.gfold_waypoints`), opens and
+rises. Several tool orientations are offered per grasp point, the first facing away from
+the axis, so that a planner that cannot reach one may reach another (§3.9).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from domain.errors import InvalidInput
+from domain.geometry import Pose, Quaternion
+from domain.planning.fold_plans import Fold
+from domain.planning.gfold import (
+    PEAK_HEIGHT_M,
+    approach_orientations,
+    gfold_waypoints,
+    tilted,
+)
+
+Point3 = npt.NDArray[np.float64]
+"""(3,) world metres."""
+Points3 = npt.NDArray[np.float64]
+"""(N, 3) world metres."""
+
+APPROACH_HEIGHT_M = 0.08
+"""The tool stops this far above the grasp point before it descends (and rises as far)."""
+GRASP_HEIGHT_M = 0.01
+"""The tool centre above the cloth's surface when the gripper closes."""
+GRASP_INSET_M = 0.01
+"""Grasps are moved this far from the outline towards the axis: a corner perceived a few
+millimetres outside the cloth would otherwise close on the table."""
+ORIENTATIONS = 5
+"""Yaws of the tool offered per grasp point (§3.9)."""
+TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
+"""Each yaw straight down, then leaning away from the robot (+y), then towards it: measured
+by IK on a 10 cm grid, the Pandas reach 10 cm further across the table with the wrist held
+back, and the table right in front of their bases with the wrist held out."""
+MIN_ARM_GAP_M = 0.3
+"""Two grasp points nearer than this are held by one arm at their middle: two Pandas
+folding 25–30 cm apart met at the elbows (measured, in the simulated cell)."""
+PEAK_SHARE = 0.8
+"""A path peaks at most this share of its grasp point's distance from the axis above it: the
+cloth between the gripper and the axis is only that long, and a higher peak drags the rest of
+the garment towards the axis (measured: a 9 cm fold of a folded towel under a 20 cm peak
+pulled the towel 11 cm along the table instead of folding it)."""
+MAX_SURFACE_M = 0.03
+"""A depth reading higher than this above the table is not the spread cloth (a few layers of
+it stand 1–2 cm at most) but something over it, an arm or noise: the table's height is
+used instead."""
+
+
+@dataclass(frozen=True)
+class ArmFold:
+    """One arm's part in a fold: where it grasps and the g-fold path it follows after."""
+
+    arm: str
+    grasp: Point3
+    """The tool centre when the gripper closes."""
+    path: Points3
+    """The g-fold waypoints after the grasp, the last one where the gripper opens."""
+    orientations: tuple[Quaternion, ...]
+    """The tool orientations to try, best first; one is kept for the whole fold."""
+
+    @property
+    def above(self) -> Point3:
+        """Where the approach ends, above the grasp."""
+        out: Point3 = self.grasp + np.array([0.0, 0.0, APPROACH_HEIGHT_M])
+        return out
+
+    @property
+    def retreat(self) -> Point3:
+        """Where the tool rises to after it lets go."""
+        out: Point3 = self.path[-1] + np.array([0.0, 0.0, APPROACH_HEIGHT_M])
+        return out
+
+    def pose(self, xyz: npt.ArrayLike, orientation: int) -> Pose:
+        """The tool at ``xyz`` with the ``orientation``-th of :attr:`orientations`."""
+        x, y, z = (float(v) for v in np.asarray(xyz, dtype=np.float64))
+        return Pose((x, y, z), self.orientations[orientation])
+
+    def fold_poses(self, orientation: int) -> list[Pose]:
+        """The g-fold path as tool poses, for ``Planner.cartesian``."""
+        return [self.pose(w, orientation) for w in self.path]
+
+
+def assign_arms(points: Sequence[npt.ArrayLike], *, swap: bool = False) -> list[str]:
+    """An arm for each of one or two grasp points: the right arm takes the point further to
+    +x; a single point goes to the arm on its side of the table. ``swap``: the other way
+    round (when a garment lies far to one side, the far arm may reach the nearer point)."""
+    pts = [np.asarray(p, dtype=np.float64) for p in points]
+    if len(pts) == 1:
+        names = ["right" if pts[0][0] >= 0 else "left"]
+    elif len(pts) == 2:
+        names = ["right", "left"] if pts[0][0] >= pts[1][0] else ["left", "right"]
+    else:
+        raise InvalidInput(f"a fold grasps one or two points, not {len(pts)}")
+    other = {"left": "right", "right": "left"}
+    return [other[n] for n in names] if swap else names
+
+
+def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.0,
+              peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False) -> list[ArmFold]:
+    """The arms' parts in ``fold`` (thesis §3.8, Fig. 3.10).
+
+    ``surface_z``: the cloth's height (m) at each grasp point, from depth (NaN: unknown, the
+    table is used); ``thickness_m``: how far above its start the layer is laid down. The
+    paths peak ``peak_height_m`` above the axis, or lower for a grasp point near it
+    (:data:`PEAK_SHARE`); ``swap`` swaps the arms
+    (:func:`assign_arms`). Two grasp points nearer than :data:`MIN_ARM_GAP_M` are held by
+    one arm at their middle.
+    """
+    if len(surface_z) != len(fold.grasps):
+        raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
+    direction = fold.direction
+    normal = np.array([-direction[1], direction[0]])
+    grasps: Sequence[npt.NDArray[np.float64]] = fold.grasps
+    if len(grasps) == 2 and float(np.linalg.norm(grasps[0] - grasps[1])) < MIN_ARM_GAP_M:
+        grasps = [(grasps[0] + grasps[1]) / 2.0]
+        surface_z = [float(np.nanmax(surface_z)) if np.isfinite(surface_z).any()
+                     else float("nan")]
+    names = assign_arms(grasps, swap=swap)
+    out = []
+    for arm, g, z in zip(names, grasps, surface_z, strict=True):
+        height = float(max(z, 0.0)) if np.isfinite(z) and z <= MAX_SURFACE_M else 0.0
+        offset = float(np.dot(g - fold.start, normal))  # signed distance from the axis
+        towards_axis = -np.sign(offset) * normal
+        xy = g + GRASP_INSET_M * towards_axis
+        grasp = np.array([xy[0], xy[1], height + GRASP_HEIGHT_M])
+        axis_point = np.array([fold.start[0], fold.start[1], grasp[2]])
+        peak = min(peak_height_m, PEAK_SHARE * abs(offset))
+        path = gfold_waypoints(grasp, axis_point, np.append(direction, 0.0), peak,
+                               end_lift_m=thickness_m)[1:]
+        away = np.append(-towards_axis, 0.0)
+        orientations = tuple(tilted(q, t) for t in TILTS_RAD
+                             for q in approach_orientations(ORIENTATIONS, towards=away))
+        out.append(ArmFold(arm, grasp, path, orientations))
+    return out

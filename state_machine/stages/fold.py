@@ -1,0 +1,516 @@
+"""The fold stage: a spread garment folded step by step, checked after every fold (thesis
+§3.7–3.8, §4.5).
+
+Each fold is one perception–action loop: capture the top view, fit the model (the full model
+before the first fold, the folded model of §3.7 after each), plan the next fold from the
+fitted vertices, execute it with one or both arms, and check it on the next view.
+
+What is committed, and when (``ctx.save``): the category, the folds done, the model the
+garment should match now, and the arms' rest poses; before a fold's motion starts, the fold
+as *pending*, with the silhouette areas predicted before and after it. The next view
+resolves a pending fold: a silhouette nearer the predicted folded one means the fold took
+effect (it is counted, and never made again); otherwise it is planned afresh from the pose
+seen. A restart after a crash therefore re-perceives and carries on from what it sees; it
+never replays a motion.
+
+A failed check (the fold did not take, the folded model fits badly, or its vertices lie off
+where the fold should have put them), an unreachable pose or an empty grasp ends the attempt
+with a retry: the arms let go and go back to rest, and the next attempt plans from the pose
+it observes. ``stages.fold.max_attempts`` bounds them; past it the stage fails with the code
+of the last failure (``fold_check_failed``, ``ik_failed``, ``plan_failed``, ``grasp_failed``).
+A failed check of the last fold fails the stage at once: no fold is left to re-plan. So does
+an arm that cannot get back to rest, which would hide the garment from the camera.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from domain.errors import FoldcellError, GraspFailed, IkFailed, PerceptionFailed, PlanningFailed
+from domain.frames import RgbdFrame
+from domain.geometry import Pose
+from domain.jobs import Measurement, Stage
+from domain.motion import Trajectory
+from domain.outcomes import StageOutcome
+from domain.perception.contour import garment_contour
+from domain.perception.fold_check import fold_took_effect, folded_silhouette
+from domain.perception.folded_model import fold_model
+from domain.perception.overlay import draw_fold_overlay, encode_png
+from domain.perception.polygon_model import PolygonalModel
+from domain.perception.projection import heights_at, pixels_to_table, world_to_pixels
+from domain.perception.segmentation import segment
+from domain.perception.spread_pose import ModelFit, SpreadPerception, fit_contour, fit_models
+from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold, arm_folds
+from domain.planning.fold_plans import Fold, NoFoldSequence, fold_count, fold_options
+from state_machine.context import StageContext
+from state_machine.registry import StageRegistry
+
+CAMERA = "top"
+LAYER_LIFT_M = 0.005
+"""A folded layer is laid down this far above where it was grasped: onto the layer below."""
+MAX_COST_PER_VERTEX = 25.0
+"""A folded model fitted at a higher mean cost per vertex than this fails the check."""
+MAX_VERTEX_OFFSET_M = 0.10
+"""A vertex of the folded model fitted farther than this from where the fold should have put
+it fails the check: a fold gone wrong, not a sloppy one (the final IoU grades those; a
+metre-wide towel's good folds land their corners 5–6 cm off)."""
+SAFE_HEIGHT_M = 0.12
+"""Before going back to rest, a tool lower than this above the table rises first."""
+
+
+class ArmNotAtRest(PlanningFailed):
+    """An arm could not get back to its rest pose after a failure: the stage cannot see the
+    garment past it, so it gives up rather than retry (an operator must clear the cell)."""
+
+
+@functools.cache
+def _shipped() -> SpreadPerception:
+    return SpreadPerception.shipped()
+
+
+@dataclass
+class _Timer:
+    """Seconds spent perceiving, planning and moving in this attempt."""
+
+    perception_s: float = 0.0
+    planning_s: float = 0.0
+    motion_s: float = 0.0
+    fits: list[float] = field(default_factory=list)
+
+    def add_to(self, state: dict[str, Any]) -> None:
+        """Add this attempt's times to the stage's totals in ``state``."""
+        totals = dict(state.get("totals", {}))
+        for key in ("perception_s", "planning_s", "motion_s"):
+            totals[key] = round(float(totals.get(key, 0.0)) + getattr(self, key), 3)
+        state["totals"] = totals
+
+
+@dataclass
+class _Motion:
+    """A fold's motion as planned: each arm's part and its trajectories by step
+    (``approach``, ``down``, ``fold``, ``retreat``)."""
+
+    parts: list[ArmFold]
+    plans: dict[str, dict[str, Trajectory]]
+
+    def step(self, name: str) -> dict[str, Trajectory]:
+        """Every arm's trajectory of one step, to run together."""
+        return {arm: steps[name] for arm, steps in self.plans.items()}
+
+
+@dataclass(frozen=True)
+class _View:
+    """One top view and what the perception made of it."""
+
+    frame: RgbdFrame
+    mask: npt.NDArray[np.bool_]
+    fit: ModelFit
+
+    @property
+    def area(self) -> float:
+        return float(np.count_nonzero(self.mask))
+
+
+class FoldStage:
+    """The ``fold`` stage's handler (see the module's docs)."""
+
+    def __init__(self) -> None:
+        self.cloth_moved = False  # whether this attempt's motion has taken hold of the cloth
+
+    def run(self, ctx: StageContext) -> StageOutcome:
+        perception = ctx.settings.perception or _shipped()
+        state: dict[str, Any] = dict(ctx.saved)
+        timer = _Timer()
+        self.cloth_moved = False
+        try:
+            outcome = self._run(ctx, perception, state, timer)
+        except (ArmNotAtRest, NoFoldSequence) as exc:
+            outcome = StageOutcome.failure(exc.code, exc.message)
+        except (GraspFailed, IkFailed, PlanningFailed) as exc:
+            # Nothing moved the cloth: there is no fold to look for.
+            if not self.cloth_moved:
+                state.pop("pending", None)
+            try:
+                self._make_safe(ctx, state, timer)
+                outcome = StageOutcome.retry(exc.code, exc.message)
+            except ArmNotAtRest as stuck:
+                outcome = StageOutcome.failure(exc.code, f"{exc.message}; {stuck.message}")
+        timer.add_to(state)
+        ctx.save(state)
+        return dataclasses.replace(outcome, measurements=self._measure(state, timer))
+
+    # -- the loop -----------------------------------------------------------------------------
+
+    def _run(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
+             timer: _Timer) -> StageOutcome:
+        if "rest" not in state:
+            state["rest"] = {n: _pose_list(ctx.cell.arm(n).state().tcp)
+                             for n in sorted(ctx.cell.arms)}
+            ctx.save(state)
+        if ctx.in_doubt or "pending" in state:
+            self._make_safe(ctx, state, timer)
+        while True:
+            view = self._perceive(ctx, perception, state, timer)
+            if "pending" in state:
+                failed = self._resolve(ctx, perception, state, view, timer)
+                view = self._perceive(ctx, perception, state, timer, view.frame, view.mask)
+                if failed is not None:
+                    self._store_view(ctx, state, view, None, f"check failed: {failed}")
+                    if int(state.get("done", 0)) >= fold_count(state["category"]):
+                        # The last fold was made, but badly: no fold is left to re-plan.
+                        return StageOutcome.failure("fold_check_failed", failed)
+                    return StageOutcome.retry("fold_check_failed", failed)
+            category = state["category"]
+            done = int(state.get("done", 0))
+            if done >= fold_count(category):
+                self._store_view(ctx, state, view, None, f"{category}: {done} folds done")
+                return StageOutcome.success(f"{category} folded {done} times")
+            t0 = time.perf_counter()
+            options = self._plan(state, view, perception)
+            timer.perception_s += time.perf_counter() - t0
+            fold, pending, motion = self._choose(ctx, options, view, timer)
+            self._store_view(ctx, state, view, fold, f"fold {done + 1}: {fold.name}")
+            ctx.progress(done / fold_count(category), f"fold {done + 1}: {fold.name}")
+            state["pending"] = pending  # before the arms move: the next view settles it
+            ctx.save(state)
+            self._fold(ctx, motion, timer, state)
+
+    def _perceive(self, ctx: StageContext, perception: SpreadPerception,
+                  state: dict[str, Any], timer: _Timer, frame: RgbdFrame | None = None,
+                  mask: npt.NDArray[np.bool_] | None = None) -> _View:
+        """Capture (unless given) and fit the model the garment should match now; the first
+        view names the category when the job did not."""
+        if frame is None:
+            frame = ctx.cell.camera(CAMERA).capture()
+        t0 = time.perf_counter()
+        if mask is None:
+            mask = segment(frame.rgb, perception.background)
+        contour = garment_contour(mask)
+        if "category" not in state:
+            given = [g.value for g in ctx.job.garments]
+            models = ([perception.models[given[0]]] if given and given[0] in perception.models
+                      else list(perception.models.values()))
+            if given and given[0] not in perception.models:
+                raise PerceptionFailed(f"no polygonal model for {given[0]!r}")
+            best = fit_models(contour, models, perception.method)[0]
+            state["category"] = best.category
+            ctx.save(state)
+        model = self._model(state, perception)
+        fit = fit_contour(contour, model, perception.method)
+        if "model" in state and "seen" in state:
+            fit = relabelled(fit, state["seen"])
+        state["seen"] = {n: [round(float(x), 2), round(float(y), 2)]
+                         for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
+        timer.perception_s += time.perf_counter() - t0
+        timer.fits.append(fit.cost)
+        return _View(frame, mask, fit)
+
+    def _model(self, state: dict[str, Any], perception: SpreadPerception) -> PolygonalModel:
+        if "model" in state:
+            return PolygonalModel.from_dict(state["model"])
+        return perception.models[state["category"]]
+
+    def _plan(self, state: dict[str, Any], view: _View, perception: SpreadPerception
+              ) -> list[tuple[Fold, dict[str, Any]]]:
+        """The next fold's options from the fitted vertices, each with what to check it by
+        (its pending record: the folded model it should leave, the predicted silhouette's
+        area, where the folded model's vertices should be seen)."""
+        frame, fit = view.frame, view.fit
+        done = int(state.get("done", 0))
+        world = pixels_to_table(fit.polygon, frame.intrinsics, frame.camera_to_world)
+        out = []
+        for fold in fold_options(state["category"], done, fit.names, world[:, :2]):
+            start_px, end_px = world_to_pixels(np.stack([fold.start, fold.end]),
+                                               frame.intrinsics, frame.camera_to_world)
+            grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
+                                       frame.camera_to_world)
+            model_after = fold_model(self._model(state, perception), fit.polygon, start_px,
+                                     end_px, fold=done + 1)
+            predicted = folded_silhouette(view.mask, start_px, end_px, grasp_px.mean(axis=0))
+            expected = _expected_vertices(model_after.names, fit, start_px, end_px)
+            out.append((fold, {
+                "fold": done + 1, "name": fold.name, "model": model_after.to_dict(),
+                "area_before": view.area, "area_after": float(np.count_nonzero(predicted)),
+                "expected": {n: [round(float(x), 2), round(float(y), 2)]
+                             for n, (x, y) in expected.items()},
+            }))
+        return out
+
+    def _choose(self, ctx: StageContext, options: Sequence[tuple[Fold, dict[str, Any]]],
+                view: _View, timer: _Timer) -> tuple[Fold, dict[str, Any], _Motion]:
+        """The first fold option, arm assignment and tool orientation per arm whose whole
+        motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
+        several approach directions per grasp point); the last planning error if none."""
+        frame = view.frame
+        t0 = time.perf_counter()
+        error: FoldcellError | None = None
+        try:
+            for option, (fold, pending) in enumerate(options):
+                grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
+                                           frame.camera_to_world)
+                surface = list(heights_at(frame, grasp_px))
+                for swap in (False, True):
+                    parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap)
+                    try:
+                        plans = {p.arm: self._plan_part(ctx, p) for p in parts}
+                    except (PlanningFailed, IkFailed) as exc:
+                        error = exc
+                        continue
+                    return fold, {**pending, "option": option}, _Motion(parts, plans)
+        finally:
+            timer.planning_s += time.perf_counter() - t0
+        assert error is not None
+        raise error
+
+    def _plan_part(self, ctx: StageContext, part: ArmFold) -> dict[str, Trajectory]:
+        """One arm's approach, descent, g-fold and retreat, planned end to end at the first
+        of its tool orientations for which all four plan."""
+        planner = ctx.cell.require_planner()
+        error: FoldcellError | None = None
+        for k in range(len(part.orientations)):
+            try:
+                approach = planner.plan(part.arm, part.pose(part.above, k))
+                down = planner.cartesian(part.arm, [part.pose(part.grasp, k)],
+                                         start=approach.positions[-1])
+                fold = planner.cartesian(part.arm, part.fold_poses(k),
+                                         start=down.positions[-1])
+                retreat = planner.cartesian(part.arm, [part.pose(part.retreat, k)],
+                                            start=fold.positions[-1])
+            except (PlanningFailed, IkFailed) as exc:
+                error = exc
+                continue
+            return {"approach": approach, "down": down, "fold": fold, "retreat": retreat}
+        assert error is not None
+        raise error
+
+    def _resolve(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
+                 view: _View, timer: _Timer) -> str | None:
+        """Settle a pending fold from ``view``: counted if it took effect; returns why the
+        check failed, or None."""
+        pending = state.pop("pending")
+        took = fold_took_effect(view.area, pending["area_before"], pending["area_after"])
+        if not took:
+            ctx.save(state)
+            return (f"fold {pending['fold']} ({pending['name']}) did not take effect: "
+                    f"{view.area:.0f} px seen, {pending['area_after']:.0f} predicted, "
+                    f"{pending['area_before']:.0f} before")
+        state["done"] = int(pending["fold"])
+        state["model"] = pending["model"]
+        state["seen"] = pending["expected"]
+        # Which of fold_options was made, fold by fold (evaluation replays the sequence).
+        state["options"] = [*state.get("options", []), int(pending.get("option", 0))]
+        ctx.save(state)
+        folded = PolygonalModel.from_dict(pending["model"])
+        t0 = time.perf_counter()
+        fit = relabelled(fit_contour(garment_contour(view.mask), folded, perception.method),
+                         pending["expected"])
+        timer.perception_s += time.perf_counter() - t0
+        per_vertex = fit.cost / folded.size
+        if per_vertex > MAX_COST_PER_VERTEX:
+            return (f"the folded model fits at {per_vertex:.1f} per vertex after fold "
+                    f"{pending['fold']} (at most {MAX_COST_PER_VERTEX:g})")
+        offset, name = _largest_offset(fit, pending["expected"], view.frame)
+        state["last_offset_m"] = round(offset, 4)
+        ctx.save(state)
+        if offset > MAX_VERTEX_OFFSET_M:
+            return (f"{name} lies {offset * 100:.1f} cm from where fold {pending['fold']} "
+                    f"should have put it (at most {MAX_VERTEX_OFFSET_M * 100:.0f} cm)")
+        return None
+
+    # -- motion -------------------------------------------------------------------------------
+
+    def _fold(self, ctx: StageContext, motion: _Motion, timer: _Timer,
+              state: dict[str, Any]) -> None:
+        """Approach, grasp, g-fold, release, and back to rest (thesis §3.8)."""
+        arms = [p.arm for p in motion.parts]
+        # One arm reaches its grasp, then the other, planned anew with the first arm where
+        # it now is: approaching together, two arms bound for nearby points met on the way.
+        for k, part in enumerate(motion.parts):
+            if k > 0:
+                t0 = time.perf_counter()
+                motion.plans[part.arm] = self._plan_part(ctx, part)
+                timer.planning_s += time.perf_counter() - t0
+            steps = motion.plans[part.arm]
+            self._move(ctx, {part.arm: steps["approach"]}, timer, "approach")
+            self._move(ctx, {part.arm: steps["down"]}, timer, "descent")
+        for part in motion.parts:
+            if not ctx.cell.arm(part.arm).close_gripper().holding:
+                raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
+                                  f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
+        ctx.checkpoint()
+        self.cloth_moved = True
+        self._move(ctx, motion.step("fold"), timer, "g-fold")
+        for arm in arms:
+            ctx.cell.arm(arm).open_gripper()
+        ctx.checkpoint()
+        self._move(ctx, motion.step("retreat"), timer, "retreat")
+        self._to_rest(ctx, state, timer, arms)
+
+    def _move(self, ctx: StageContext, trajectories: Mapping[str, Trajectory],
+              timer: _Timer, what: str = "motion") -> None:
+        t0 = time.perf_counter()
+        results = ctx.execute_together(trajectories)
+        timer.motion_s += time.perf_counter() - t0
+        for arm, result in results.items():
+            if not result.completed:
+                raise PlanningFailed(f"the {arm} arm's {what} did not arrive: {result.message}")
+            hits = set(result.collisions) - {"table"}
+            if hits:
+                raise PlanningFailed(f"the {arm} arm's {what} touched "
+                                     f"{', '.join(sorted(hits))}")
+
+    def _to_rest(self, ctx: StageContext, state: dict[str, Any], timer: _Timer,
+                 arms: Sequence[str]) -> None:
+        planner = ctx.cell.require_planner()
+        t0 = time.perf_counter()
+        plans = {a: planner.plan(a, _pose(state["rest"][a])) for a in arms if a in state["rest"]}
+        timer.planning_s += time.perf_counter() - t0
+        if plans:
+            self._move(ctx, plans, timer, "way to rest")
+
+    def _make_safe(self, ctx: StageContext, state: dict[str, Any], timer: _Timer) -> None:
+        """After a failure or a cut-off attempt: let go, rise, and go back to rest, so the
+        next view sees the garment and no arm holds it. Raises ``ArmNotAtRest`` if an arm
+        cannot get back: an arm left over the table would be perceived as garment."""
+        planner = ctx.cell.require_planner()
+        for name in sorted(ctx.cell.arms):
+            arm = ctx.cell.arm(name)
+            try:
+                arm.open_gripper()
+                if "rest" not in state:
+                    continue
+                tcp = arm.state().tcp
+                if tcp.position[2] < SAFE_HEIGHT_M:
+                    up = Pose((tcp.position[0], tcp.position[1],
+                               tcp.position[2] + APPROACH_HEIGHT_M), tcp.orientation)
+                    # Straight up is not the only way back: plan to rest anyway.
+                    with contextlib.suppress(IkFailed, PlanningFailed):
+                        self._move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise")
+                self._to_rest(ctx, state, timer, [name])
+            except (IkFailed, PlanningFailed) as exc:
+                raise ArmNotAtRest(f"the {name} arm could not go back to rest: "
+                                   f"{exc.message}") from exc
+
+    def _store_view(self, ctx: StageContext, state: dict[str, Any], view: _View,
+                    fold: Fold | None, caption: str) -> None:
+        frame, fit = view.frame, view.fit
+        axis = grasps = None
+        if fold is not None:
+            ends = world_to_pixels(np.stack([fold.start, fold.end]), frame.intrinsics,
+                                   frame.camera_to_world)
+            axis = (ends[0], ends[1])
+            grasps = list(world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
+                                          frame.camera_to_world))
+        image = draw_fold_overlay(frame.rgb, simplified=fit.simplified, model=fit.polygon,
+                                  names=fit.names, axis=axis, grasps=grasps or (),
+                                  caption=f"{caption} (cost {fit.cost:.1f})")
+        done = int(state.get("done", 0))
+        ctx.store_artifact(f"top_fold{done}.png", encode_png(image), "image/png")
+
+    def _measure(self, state: dict[str, Any], timer: _Timer) -> dict[str, Measurement]:
+        """The stage record's measurements: times over all attempts so far (perception,
+        planning, motion), the last matching cost, the folds done."""
+        out: dict[str, Measurement] = {k: float(v)
+                                       for k, v in state.get("totals", {}).items()}
+        if timer.fits:
+            out["matching_cost"] = round(timer.fits[-1], 3)
+        out["folds"] = int(state.get("done", 0))
+        if "category" in state:
+            out["category"] = str(state["category"])
+        if "last_offset_m" in state:
+            out["vertex_offset_m"] = float(state["last_offset_m"])
+        return out
+
+
+def _first_plan(attempts: Sequence[Any]) -> tuple[Trajectory, int]:
+    """The first of ``attempts`` (callables of the orientation index) that plans; the last
+    error if none does (§3.9: several approach directions per grasp point)."""
+    error: FoldcellError | None = None
+    for k, attempt in enumerate(attempts):
+        try:
+            return attempt(k), k
+        except (PlanningFailed, IkFailed) as exc:
+            error = exc
+    assert error is not None
+    raise error
+
+
+def relabelled(fit: ModelFit, seen: Mapping[str, Sequence[float]]) -> ModelFit:
+    """``fit`` with its vertex names turned round the polygon to lie nearest to where they
+    were last seen (px) or expected, when that is nearer than as fitted.
+
+    A folded model can be nearly symmetric (a towel folded in half is a rectangle), so the
+    matching may name its vertices one or two places round; the fold plans tell a crease
+    from an open edge by those names. The vertices keep their order: only the turn changes.
+    """
+    names = [n for n in fit.names if n in seen]
+    if not names:
+        return fit
+    want = np.array([seen[n] for n in names], dtype=np.float64)
+    index = [fit.names.index(n) for n in names]
+    m = len(fit.names)
+    error = [float(np.linalg.norm(fit.polygon[[(i + k) % m for i in index]] - want,
+                                  axis=1).sum()) for k in range(m)]
+    k = int(np.argmin(error))
+    if k == 0 or error[k] >= error[0]:
+        return fit
+    return dataclasses.replace(fit, polygon=np.roll(fit.polygon, -k, axis=0))
+
+
+def _expected_vertices(names: Sequence[str], fit: ModelFit, start_px: npt.ArrayLike,
+                       end_px: npt.ArrayLike) -> dict[str, npt.NDArray[np.float64]]:
+    """Where each vertex of the folded model should be seen (px): a kept vertex where it
+    was fitted, the new ones at the axis's ends."""
+    before = dict(zip(fit.names, fit.polygon, strict=True))
+    out = {}
+    for n in names:
+        if n in before:
+            out[n] = np.asarray(before[n], dtype=np.float64)
+        elif n.endswith("-start"):
+            out[n] = np.asarray(start_px, dtype=np.float64)
+        elif n.endswith("-end"):
+            out[n] = np.asarray(end_px, dtype=np.float64)
+    return out
+
+
+def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
+                    frame: RgbdFrame) -> tuple[float, str]:
+    """The largest distance on the table (m) between a fitted vertex and where it was
+    expected, and that vertex's name."""
+    names = [n for n in fit.names if n in expected]
+    if not names:
+        return 0.0, ""
+    seen = pixels_to_table([fit.landmarks[n] for n in names], frame.intrinsics,
+                           frame.camera_to_world)
+    want = pixels_to_table([expected[n] for n in names], frame.intrinsics,
+                           frame.camera_to_world)
+    dist = np.linalg.norm((seen - want)[:, :2], axis=1)
+    k = int(np.argmax(dist))
+    return float(dist[k]), names[k]
+
+
+def _pose_list(pose: Pose) -> list[float]:
+    return [*map(float, pose.position), *map(float, pose.orientation)]
+
+
+def _pose(values: Sequence[float]) -> Pose:
+    norm = math.sqrt(sum(v * v for v in values[3:7]))
+    q = tuple(float(v) / norm for v in values[3:7])
+    return Pose((float(values[0]), float(values[1]), float(values[2])),
+                q)  # type: ignore[arg-type]
+
+
+def register(registry: StageRegistry) -> None:
+    """The fold stage (issue 5)."""
+    registry.register(Stage.FOLD, FoldStage)
+

@@ -1,0 +1,86 @@
+"""A planned fold as tool poses: which arm takes which point, where it closes, the g-fold it
+follows and the orientations it may try (thesis §3.8–3.9)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from domain.errors import InvalidInput
+from domain.planning.fold_motion import (
+    GRASP_HEIGHT_M,
+    GRASP_INSET_M,
+    ORIENTATIONS,
+    PEAK_SHARE,
+    TILTS_RAD,
+    arm_folds,
+    assign_arms,
+)
+from domain.planning.fold_plans import Fold
+from domain.planning.gfold import PEAK_HEIGHT_M
+
+# A fold along x = 0, the part at x > 0 held at two corners 30 cm from the axis.
+FOLD = Fold("in half", (np.array([0.3, -0.2]), np.array([0.3, 0.2])),
+            np.array([0.0, -0.2]), np.array([0.0, 0.2]))
+
+
+def test_the_right_arm_takes_the_point_further_right_unless_swapped() -> None:
+    assert assign_arms([(0.2, 0.0), (-0.1, 0.0)]) == ["right", "left"]
+    assert assign_arms([(-0.2, 0.0), (0.1, 0.0)]) == ["left", "right"]
+    assert assign_arms([(-0.2, 0.0)]) == ["left"]
+    assert assign_arms([(0.2, 0.0), (-0.1, 0.0)], swap=True) == ["left", "right"]
+    with pytest.raises(InvalidInput):
+        assign_arms([(0, 0)] * 3)
+
+
+def test_each_arm_closes_just_inside_the_outline_above_the_cloth() -> None:
+    parts = arm_folds(FOLD, [0.004, float("nan")])
+    assert [p.arm for p in parts] == ["right", "left"]  # equal x: the first to the right
+    for part, z in zip(parts, (0.004, 0.0), strict=True):
+        # Moved towards the axis (-x) by the inset, at the grasp height over the cloth.
+        assert part.grasp[0] == pytest.approx(0.3 - GRASP_INSET_M)
+        assert part.grasp[2] == pytest.approx(z + GRASP_HEIGHT_M)
+        assert part.above[2] > part.grasp[2]
+
+
+def test_the_path_ends_mirrored_over_the_axis_and_peaks_above_it() -> None:
+    part = arm_folds(FOLD, [0.0, 0.0], thickness_m=0.005)[0]
+    end = part.path[-1]
+    assert end[0] == pytest.approx(-(0.3 - GRASP_INSET_M))
+    assert end[1] == pytest.approx(part.grasp[1])
+    assert end[2] == pytest.approx(part.grasp[2] + 0.005)
+    peak = part.path[np.argmax(part.path[:, 2])]
+    assert abs(peak[0]) < 0.011
+    assert peak[2] - part.grasp[2] == pytest.approx(PEAK_HEIGHT_M, abs=0.01)
+
+
+def test_a_point_near_the_axis_is_lifted_no_higher_than_the_cloth_reaches() -> None:
+    near = Fold("narrow", (np.array([0.06, 0.0]),), np.array([0.0, -0.1]),
+                np.array([0.0, 0.1]))
+    part = arm_folds(near, [0.0])[0]
+    lift = part.path[:, 2].max() - part.grasp[2]
+    assert lift == pytest.approx(PEAK_SHARE * (0.06 - GRASP_INSET_M), abs=0.01)
+
+
+def test_every_yaw_is_offered_straight_down_and_leaning() -> None:
+    part = arm_folds(FOLD, [0.0, 0.0])[0]
+    assert len(part.orientations) == ORIENTATIONS * len(TILTS_RAD)
+    for q in part.orientations:
+        assert math.isclose(sum(v * v for v in q), 1.0, rel_tol=1e-6)
+    assert len(set(part.orientations)) == len(part.orientations)
+
+
+def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:
+    close = Fold("narrow towel", (np.array([0.3, -0.1]), np.array([0.3, 0.1])),
+                 np.array([0.0, -0.1]), np.array([0.0, 0.1]))
+    (part,) = arm_folds(close, [0.002, float("nan")])
+    assert part.arm == "right"
+    assert part.grasp[:2] == pytest.approx([0.3 - GRASP_INSET_M, 0.0])
+    assert part.grasp[2] == pytest.approx(0.002 + GRASP_HEIGHT_M)
+
+
+def test_heights_and_grasps_must_pair_up() -> None:
+    with pytest.raises(InvalidInput):
+        arm_folds(FOLD, [0.0])

@@ -1,0 +1,155 @@
+"""The fold stage on a fake table world: each fold perceived, planned, made and checked; its
+progress committed so that a restart carries on and never makes a fold twice; failures
+reported by their codes with the arms let go and back at rest."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+import pytest
+
+from domain.cell import Cell
+from domain.garments import GarmentCategory
+from domain.jobs import ArtifactRef, Job, Scenario, Stage
+from domain.outcomes import OutcomeKind, StageOutcome
+from domain.perception.spread_pose import SpreadPerception
+from state_machine.context import StageContext, StageSettings
+from state_machine.stages.fold import FoldStage
+from tests.support.table_world import FoldingArm, TableWorld, table_background
+
+TOWEL = [(-0.25, -0.2), (0.25, -0.2), (0.25, 0.1), (-0.25, 0.1)]  # 50 x 30 cm, world metres
+
+
+@pytest.fixture(scope="module")
+def perception() -> SpreadPerception:
+    shipped = SpreadPerception.shipped()
+    return SpreadPerception(table_background(), shipped.models)
+
+
+class Artifacts:
+    def __init__(self) -> None:
+        self.files: dict[str, bytes] = {}
+
+    def put(self, job_id: str, stage: Stage, name: str, data: bytes,
+            media_type: str) -> ArtifactRef:
+        path = f"{job_id}/{stage.value}/{len(self.files):04d}_{name}"
+        self.files[path] = data
+        return ArtifactRef(name, path, media_type, stage, datetime.now(UTC))
+
+    def read(self, path: str) -> bytes:
+        return self.files[path]
+
+
+class Run:
+    """One cell, one towel job, and the stage's committed progress between attempts."""
+
+    def __init__(self, perception: SpreadPerception, *, holding: bool = True) -> None:
+        self.arms = {n: FoldingArm(n, holding=holding) for n in ("left", "right")}
+        self.world = TableWorld(TOWEL, self.arms)
+        for arm in self.arms.values():
+            arm.world = self.world
+        self.cell = Cell("cell-1", "fake", cameras={"top": self.world},
+                         arms=dict(self.arms), planner=self.world, together=self.world)
+        self.perception = perception
+        self.saved: dict[str, Any] = {}
+        self.commits: list[dict[str, Any]] = []
+        self.artifacts = Artifacts()
+        self.job = Job.new(job_id="job1", cell="cell-1", scenario=Scenario.SPREAD,
+                           garments=[GarmentCategory.TOWEL], seed=1, now=datetime.now(UTC))
+
+    def save(self, state: dict[str, Any]) -> None:
+        self.saved = dict(state)
+        self.commits.append(dict(state))
+
+    def attempt(self, *, in_doubt: bool = False, max_attempts: int = 3) -> StageOutcome:
+        ctx = StageContext(
+            job=self.job, stage=Stage.FOLD, attempt=1, in_doubt=in_doubt, cell=self.cell,
+            settings=StageSettings(max_attempts=max_attempts, perception=self.perception),
+            artifacts=self.artifacts, _checkpoint=lambda: None,
+            _progress=lambda f, m: None, _artifact=lambda ref: None, _save=self.save,
+            saved=dict(self.saved))
+        return FoldStage().run(ctx)
+
+    def grasps(self) -> int:
+        """Gripper closings, both arms together."""
+        return sum(a.count("close_gripper") for a in self.arms.values())
+
+
+def test_a_towel_is_folded_twice_and_each_fold_is_committed_and_shown(perception) -> None:
+    run = Run(perception)
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 2
+    assert outcome.measurements["folds"] == 2
+    assert outcome.measurements["category"] == "towel"
+    for key in ("perception_s", "planning_s", "motion_s", "matching_cost"):
+        assert key in outcome.measurements
+    # Each fold was committed as pending before the arms moved, then as done.
+    pending = [c for c in run.commits if "pending" in c]
+    assert [c["pending"]["fold"] for c in pending][:1] == [1]
+    assert [c.get("done") for c in run.commits if "done" in c][-1] == 2
+    # A view per fold with its axis, and the final one: PNG images.
+    assert len(run.artifacts.files) == 3
+    assert all(data[:8] == b"\x89PNG\r\n\x1a\n" for data in run.artifacts.files.values())
+    # The silhouette is a quarter of the towel.
+    assert run.world.silhouette.sum() == pytest.approx(0.25 * 500 * 300, rel=0.1)
+
+
+def test_a_restart_after_a_fold_carries_on_without_making_it_again(perception) -> None:
+    # A first run makes fold 1; then nothing plans, and the attempt ends (plan_failed).
+    first = Run(perception)
+    first.world.plans_fail_after = 1
+    outcome = first.attempt()
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "plan_failed"
+    assert first.world.folds_made == 1
+    # Suppose instead it had been cut off right after fold 1's motion: its last commit then
+    # was fold 1 pending. A restart on that world, in doubt, sees the fold made and goes on.
+    run = Run(perception)
+    run.world.silhouette = first.world.silhouette.copy()
+    run.saved = next(c for c in reversed(first.commits)
+                     if c.get("pending", {}).get("fold") == 1)
+    outcome = run.attempt(in_doubt=True)
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 1  # only the second fold was made
+    assert 1 <= run.grasps() <= 2
+    assert outcome.measurements["folds"] == 2
+    # In doubt, the arms were let go first.
+    assert run.arms["left"].calls[0].method == "open_gripper"
+
+
+def test_a_fold_that_did_not_take_is_planned_again_from_what_is_seen(perception) -> None:
+    run = Run(perception)
+    run.saved = {}
+    run.world.plans_fail_after = 0  # nothing plans: no fold is made
+    assert run.attempt().code == "plan_failed"
+    assert run.grasps() == 0
+    assert "pending" not in run.saved  # no motion, so no fold to look for
+    run.world.plans_fail_after = None
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS
+    assert run.world.folds_made == 2
+
+
+def test_an_empty_grasp_ends_the_attempt_with_the_grippers_open(perception) -> None:
+    run = Run(perception, holding=False)
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "grasp_failed"
+    for arm in run.arms.values():
+        assert arm.calls[-1].method in ("execute", "state")  # back to rest last
+        assert arm.count("open_gripper") >= 1
+    assert run.world.folds_made == 0
+
+
+def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception) -> None:
+    run = Run(perception)
+    run.world.ik_fails_at = set(range(1, 10_000))  # every Cartesian path fails
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "ik_failed"
+    assert run.grasps() == 0
+    assert run.world.folds_made == 0
+    # The only motion is the arms' way back to rest, planned (not Cartesian).
+    assert all(a.count("close_gripper") == 0 for a in run.arms.values())
