@@ -11,12 +11,13 @@ import pytest
 
 from domain.cell import Cell
 from domain.garments import GarmentCategory
-from domain.jobs import ArtifactRef, Job, Scenario, Stage
+from domain.jobs import Job, Scenario, Stage
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from state_machine.context import StageContext, StageSettings
 from state_machine.stages.fold import FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
+from tests.unit.fakes import MemoryArtifacts
 
 TOWEL = [(-0.25, -0.2), (0.25, -0.2), (0.25, 0.1), (-0.25, 0.1)]  # 50 x 30 cm, world metres
 
@@ -25,20 +26,6 @@ TOWEL = [(-0.25, -0.2), (0.25, -0.2), (0.25, 0.1), (-0.25, 0.1)]  # 50 x 30 cm, 
 def perception() -> SpreadPerception:
     shipped = SpreadPerception.shipped()
     return SpreadPerception(table_background(), shipped.models)
-
-
-class Artifacts:
-    def __init__(self) -> None:
-        self.files: dict[str, bytes] = {}
-
-    def put(self, job_id: str, stage: Stage, name: str, data: bytes,
-            media_type: str) -> ArtifactRef:
-        path = f"{job_id}/{stage.value}/{len(self.files):04d}_{name}"
-        self.files[path] = data
-        return ArtifactRef(name, path, media_type, stage, datetime.now(UTC))
-
-    def read(self, path: str) -> bytes:
-        return self.files[path]
 
 
 class Run:
@@ -54,7 +41,7 @@ class Run:
         self.perception = perception
         self.saved: dict[str, Any] = {}
         self.commits: list[dict[str, Any]] = []
-        self.artifacts = Artifacts()
+        self.artifacts = MemoryArtifacts()
         self.job = Job.new(job_id="job1", cell="cell-1", scenario=Scenario.SPREAD,
                            garments=[GarmentCategory.TOWEL], seed=1, now=datetime.now(UTC))
 
