@@ -5,8 +5,10 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+import pytest
 
 from domain.cell import ESTOP, Cell
+from domain.errors import DeviceUnavailable
 from domain.motion import ArmState, Execution, Grasp, Trajectory
 
 TRAJ = Trajectory("left", ("j1",), np.zeros((2, 1)), np.array([0.0, 1.0]))
@@ -84,3 +86,47 @@ def test_halts_are_keyed_and_released_one_by_one():
     assert not cell.guard.holds("job-1")
     cell.release()
     assert not cell.guard.holds()
+
+
+class LockStep:
+    """Both arms moving as one (the ``ArmGroup`` port): runs until either arm is stopped."""
+
+    def __init__(self, arms: dict[str, SlowArm]) -> None:
+        self.arms = arms
+        self.runs = 0
+
+    def execute_together(self, trajectories):
+        self.runs += 1
+        for arm in self.arms.values():
+            arm.started.set()
+        stopped = any(a.stopped.wait(10) for a in self.arms.values())
+        return {n: Execution(completed=not stopped, stopped=stopped) for n in trajectories}
+
+
+def test_arms_moving_together_are_refused_while_halted_and_stopped_by_a_halt():
+    left, right = SlowArm(), SlowArm()
+    right.name = "right"
+    group = LockStep({"left": left, "right": right})
+    cell = Cell(name="c", adapters="sim", arms={"left": left, "right": right}, together=group)
+    both = {"left": TRAJ, "right": TRAJ}
+    cell.halt(ESTOP)
+    refused = cell.execute_together(both)
+    assert all(r.stopped for r in refused.values())
+    assert group.runs == 0
+    cell.release(ESTOP)
+    results: dict = {}
+    mover = threading.Thread(target=lambda: results.update(cell.execute_together(both)))
+    mover.start()
+    assert left.started.wait(5)
+    cell.halt("job-1")  # stops both arms; the motion in flight ends stopped
+    mover.join(5)
+    assert not mover.is_alive()
+    assert all(r.stopped for r in results.values())
+    assert left.stops >= 1
+    assert right.stops >= 1
+
+
+def test_a_cell_without_an_arm_group_cannot_move_two_arms_together():
+    cell = Cell(name="c", adapters="sim", arms={"left": SlowArm(), "right": SlowArm()})
+    with pytest.raises(DeviceUnavailable, match="together"):
+        cell.execute_together({"left": TRAJ, "right": TRAJ})
