@@ -27,6 +27,8 @@ Point = npt.NDArray[np.float64]
 Polygon = npt.NDArray[np.float64]
 """(M, 2) metres, clockwise as seen from above."""
 
+CROSSING_SLACK = 1e-6
+"""How far past an edge's ends (a share of its length) a line still crosses it."""
 SIDE_FOLD_SHARE = 0.25
 """A top's side is folded in along an axis a quarter of the hem's width in from it."""
 
@@ -113,7 +115,9 @@ def _crossings(poly: Polygon, point: Point, direction: Point) -> list[tuple[floa
         rel = a - point
         t = (rel[0] * -e[1] - rel[1] * -e[0]) / den
         u = (d[0] * rel[1] - d[1] * rel[0]) / den
-        if 0.0 <= u < 1.0:
+        # A line through a vertex (a fold from the waist through the crotch) meets the two
+        # edges there at u = 1 and u = 0, which rounding can both miss: a little slack.
+        if -CROSSING_SLACK <= u < 1.0 + CROSSING_SLACK:
             out.append((float(t), point + t * d, float(arc[m] + u * np.linalg.norm(e))))
     return out
 
