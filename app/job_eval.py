@@ -32,15 +32,15 @@ from adapters.storage.repository import SqlJobRepository
 from adapters.system_clock import SystemClock
 from app.bootstrap import build_registry, sim_cell, stage_settings
 from app.settings import Settings
-from domain.cell_info import DeviceInfo
+from app.worker import InProcessLink
 from domain.errors import FoldcellError, InvalidInput
 from domain.garments import LANDMARKS, GarmentCategory
-from domain.jobs import JobStatus, Scenario, Stage
+from domain.jobs import EventType, JobStatus, Scenario, Stage
 from domain.perception.fold_check import iou
 from domain.perception.folded_model import fold_polygon
 from domain.planning.fold_plans import fold_count, fold_options
 from domain.planning.gfold import signed_distance
-from domain.ports import EventNotifier, WorkerLink, Workspace
+from domain.ports import EventNotifier, Workspace
 from state_machine.lifecycle import JobLifecycle
 from state_machine.runner import JobRunner
 from state_machine.signals import Wakeup
@@ -143,30 +143,6 @@ class EvalReport:
 class _Quiet(EventNotifier):
     def notify(self, job_id: str | None) -> None:
         pass
-
-
-class _NoWorker(WorkerLink):
-    def __init__(self, runner: Callable[[], JobRunner | None]) -> None:
-        self._runner = runner
-
-    def wake(self) -> None:
-        pass
-
-    def halt(self, job_id: str | None) -> None:
-        runner = self._runner()
-        if runner is not None:
-            runner.halt(job_id)
-
-    def release(self, job_id: str | None) -> None:
-        runner = self._runner()
-        if runner is not None:
-            runner.release(job_id)
-
-    def alive(self) -> bool:
-        return True
-
-    def devices(self) -> list[DeviceInfo]:
-        return []
 
 
 class RecordingWorkspace(Workspace):
@@ -275,12 +251,14 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
             workspace = RecordingWorkspace(sim)
             cell = sim.cell()
             cell.workspace = workspace
-            runner: JobRunner | None = None
+            wakeup = Wakeup()
+            link = InProcessLink(cell, wakeup)
             lifecycle = JobLifecycle(cell=cell.name, repo=repo,
                                      registry=build_registry(settings), clock=SystemClock(),
-                                     notifier=_Quiet(), worker=_NoWorker(lambda: runner))
+                                     notifier=_Quiet(), worker=link)
             runner = JobRunner(lifecycle=lifecycle, cell=cell, artifacts=artifacts,
-                               stage_settings=stage_settings(settings), wakeup=Wakeup())
+                               stage_settings=stage_settings(settings), wakeup=wakeup)
+            link.runner = runner
             for i in range(count):
                 category = categories[i % len(categories)]
                 job, _ = lifecycle.submit(scenario, [category], seed + i)
@@ -290,7 +268,7 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                 job = repo.get(job.id)
                 record = job.stages[Stage.FOLD]
                 attempts = [e.data for e in repo.events_after(job.id, 0, 1000)
-                            if e.type.value == "stage" and e.data.get("outcome_code")]
+                            if e.type is EventType.STAGE and e.data.get("outcome_code")]
                 m = record.measurements
                 result = JobScore(
                     index=i, seed=seed + i, category=category.value,

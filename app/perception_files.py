@@ -24,8 +24,6 @@ from domain.perception.polygon_model import (
     models_to_dict,
 )
 
-SHIPPED_MODELS = MODELS_FILE
-SHIPPED_BACKGROUND = BACKGROUND_FILE
 TRAIN_PER_CATEGORY = 20  # thesis §3.9: each model learned from 20 annotated images
 
 
@@ -110,7 +108,7 @@ def load_background(path: Path | None) -> BackgroundModel:
     """A background model file, or an image of the empty table to learn one from; the
     model shipped for the simulated table when ``path`` is None."""
     if path is None:
-        return BackgroundModel.from_dict(read_shipped(SHIPPED_BACKGROUND))
+        return BackgroundModel.from_dict(read_shipped(BACKGROUND_FILE))
     if Path(path).suffix.lower() == ".json":
         data = read_json(path)
         try:
@@ -130,11 +128,11 @@ def save_json(data: Any, out: Path) -> None:
 
 def load_models(path: Path | None = None) -> dict[str, PolygonalModel]:
     """The polygonal models of a file, or those shipped with the package."""
-    data = read_shipped(SHIPPED_MODELS) if path is None else read_json(path)
+    data = read_shipped(MODELS_FILE) if path is None else read_json(path)
     try:
         return models_from_dict(data)
     except InvalidInput as exc:
-        raise UnreadableFile(f"{path or SHIPPED_MODELS}: {exc.message}") from exc
+        raise UnreadableFile(f"{path or MODELS_FILE}: {exc.message}") from exc
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,7 @@ from domain.frames import RgbdFrame
 from domain.garments import GarmentCategory
 from domain.geometry import Pose
 from domain.motion import Execution
+from domain.planning.fold_motion import assign_arms
 from domain.planning.gfold import (
     PEAK_HEIGHT_M,
     gfold_waypoints,
@@ -291,16 +292,6 @@ def _require_done(executions: dict[str, Execution]) -> None:
             raise PlanningFailed(f"the {name} arm's fold motion failed: {why}")
 
 
-def _assign_arms(points: Points3) -> list[str]:
-    """An arm for each of one or two grasp points (N, 3): the right arm takes the point
-    further to +x; a single point goes to the arm on its side."""
-    if len(points) == 1:
-        return ["right" if points[0, 0] >= 0 else "left"]
-    if len(points) == 2:
-        return ["right", "left"] if points[0, 0] >= points[1, 0] else ["left", "right"]
-    raise InvalidInput("a fold grasps one or two points")
-
-
 def fold_with_arms(
     cell: SimCell,
     grasp_vertices: Sequence[int],
@@ -328,7 +319,7 @@ def fold_with_arms(
     verts = garment.vertices(world)
     grasp_idx = [int(v) for v in grasp_vertices]
     grasp = verts[grasp_idx]
-    names = _assign_arms(grasp)
+    names = assign_arms(list(grasp))
     side = np.sign(signed_distance(grasp, axis_point, axis_dir).mean())
     top = np.flatnonzero(signed_distance(verts, axis_point, axis_dir) * side > 0)
     top = top.astype(np.int64)

@@ -42,7 +42,7 @@ from domain.geometry import Pose
 from domain.jobs import Measurement, Stage
 from domain.motion import Trajectory
 from domain.outcomes import StageOutcome
-from domain.perception.contour import garment_contour
+from domain.perception.contour import Contour, garment_contour
 from domain.perception.fold_check import fold_took_effect, folded_silhouette
 from domain.perception.folded_model import fold_model
 from domain.perception.overlay import draw_fold_overlay, encode_png
@@ -114,6 +114,7 @@ class _View:
 
     frame: RgbdFrame
     mask: npt.NDArray[np.bool_]
+    contour: Contour
     fit: ModelFit
 
     @property
@@ -162,8 +163,7 @@ class FoldStage:
         while True:
             view = self._perceive(ctx, perception, state, timer)
             if "pending" in state:
-                failed = self._resolve(ctx, perception, state, view, timer)
-                view = self._perceive(ctx, perception, state, timer, view.frame, view.mask)
+                failed, view = self._resolve(ctx, perception, state, view, timer)
                 if failed is not None:
                     self._store_view(ctx, state, view, None, f"check failed: {failed}")
                     if int(state.get("done", 0)) >= fold_count(state["category"]):
@@ -186,16 +186,18 @@ class FoldStage:
             self._fold(ctx, motion, timer, state)
 
     def _perceive(self, ctx: StageContext, perception: SpreadPerception,
-                  state: dict[str, Any], timer: _Timer, frame: RgbdFrame | None = None,
-                  mask: npt.NDArray[np.bool_] | None = None) -> _View:
-        """Capture (unless given) and fit the model the garment should match now; the first
-        view names the category when the job did not."""
-        if frame is None:
-            frame = ctx.cell.camera(CAMERA).capture()
+                  state: dict[str, Any], timer: _Timer, again: _View | None = None) -> _View:
+        """Capture and segment (or take ``again``'s frame, mask and contour) and fit the
+        model the garment should match now; the first view names the category when the
+        job did not."""
         t0 = time.perf_counter()
-        if mask is None:
+        if again is None:
+            frame = ctx.cell.camera(CAMERA).capture()
+            t0 = time.perf_counter()
             mask = segment(frame.rgb, perception.background)
-        contour = garment_contour(mask)
+            contour = garment_contour(mask)
+        else:
+            frame, mask, contour = again.frame, again.mask, again.contour
         if "category" not in state:
             given = [g.value for g in ctx.job.garments]
             models = ([perception.models[given[0]]] if given and given[0] in perception.models
@@ -213,7 +215,7 @@ class FoldStage:
                          for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
         timer.perception_s += time.perf_counter() - t0
         timer.fits.append(fit.cost)
-        return _View(frame, mask, fit)
+        return _View(frame, mask, contour, fit)
 
     def _model(self, state: dict[str, Any], perception: SpreadPerception) -> PolygonalModel:
         if "model" in state:
@@ -294,38 +296,37 @@ class FoldStage:
         raise error
 
     def _resolve(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
-                 view: _View, timer: _Timer) -> str | None:
-        """Settle a pending fold from ``view``: counted if it took effect; returns why the
-        check failed, or None."""
+                 view: _View, timer: _Timer) -> tuple[str | None, _View]:
+        """Settle a pending fold from ``view``: counted if it took effect. Returns why the
+        check failed (or None), and the view fitted with the model the garment should now
+        match."""
         pending = state.pop("pending")
         took = fold_took_effect(view.area, pending["area_before"], pending["area_after"])
         if not took:
             ctx.save(state)
             return (f"fold {pending['fold']} ({pending['name']}) did not take effect: "
                     f"{view.area:.0f} px seen, {pending['area_after']:.0f} predicted, "
-                    f"{pending['area_before']:.0f} before")
+                    f"{pending['area_before']:.0f} before"), view
         state["done"] = int(pending["fold"])
         state["model"] = pending["model"]
         state["seen"] = pending["expected"]
         # Which of fold_options was made, fold by fold (evaluation replays the sequence).
         state["options"] = [*state.get("options", []), int(pending.get("option", 0))]
         ctx.save(state)
-        folded = PolygonalModel.from_dict(pending["model"])
-        t0 = time.perf_counter()
-        fit = relabelled(fit_contour(garment_contour(view.mask), folded, perception.method),
-                         pending["expected"])
-        timer.perception_s += time.perf_counter() - t0
-        per_vertex = fit.cost / folded.size
+        # The same frame and mask, fitted now with the folded model (named as expected).
+        view = self._perceive(ctx, perception, state, timer, again=view)
+        fit = view.fit
+        per_vertex = fit.cost / len(fit.names)
         if per_vertex > MAX_COST_PER_VERTEX:
             return (f"the folded model fits at {per_vertex:.1f} per vertex after fold "
-                    f"{pending['fold']} (at most {MAX_COST_PER_VERTEX:g})")
+                    f"{pending['fold']} (at most {MAX_COST_PER_VERTEX:g})"), view
         offset, name = _largest_offset(fit, pending["expected"], view.frame)
         state["last_offset_m"] = round(offset, 4)
         ctx.save(state)
         if offset > MAX_VERTEX_OFFSET_M:
             return (f"{name} lies {offset * 100:.1f} cm from where fold {pending['fold']} "
-                    f"should have put it (at most {MAX_VERTEX_OFFSET_M * 100:.0f} cm)")
-        return None
+                    f"should have put it (at most {MAX_VERTEX_OFFSET_M * 100:.0f} cm)"), view
+        return None, view
 
     # -- motion -------------------------------------------------------------------------------
 
@@ -430,19 +431,6 @@ class FoldStage:
         if "last_offset_m" in state:
             out["vertex_offset_m"] = float(state["last_offset_m"])
         return out
-
-
-def _first_plan(attempts: Sequence[Any]) -> tuple[Trajectory, int]:
-    """The first of ``attempts`` (callables of the orientation index) that plans; the last
-    error if none does (§3.9: several approach directions per grasp point)."""
-    error: FoldcellError | None = None
-    for k, attempt in enumerate(attempts):
-        try:
-            return attempt(k), k
-        except (PlanningFailed, IkFailed) as exc:
-            error = exc
-    assert error is not None
-    raise error
 
 
 def relabelled(fit: ModelFit, seen: Mapping[str, Sequence[float]]) -> ModelFit:
