@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 CONFIG ?= $(wildcard foldcell.toml)
 
-.PHONY: run test lint typecheck contracts pytest soak bench-api clean
+.PHONY: run test lint typecheck contracts pytest soak soak-spread bench-api clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,9 @@ pytest: $(VENV)/.installed-dev
 
 soak: $(VENV)/.installed-dev
 	$(BIN)/python scripts/crash_soak.py --trials 50
+
+soak-spread: $(VENV)/.installed-dev
+	$(BIN)/python scripts/crash_soak_spread.py --trials 20
 
 bench-api: $(VENV)/.installed-dev
 	$(BIN)/python scripts/bench_api_latency.py

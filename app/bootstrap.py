@@ -86,11 +86,15 @@ def sim_config(settings: Settings) -> SimConfig:
                      table_rgb=s.table_rgb, light_direction=s.light_direction, seed=s.seed)
 
 
-def sim_cell(settings: Settings) -> SimCell:
-    """The simulated cell, not yet connected: its ports and, for evaluation, its ground truth."""
+def sim_cell(settings: Settings, *, keep_scene: bool = False) -> SimCell:
+    """The simulated cell, not yet connected: its ports and, for evaluation, its ground truth.
+    ``keep_scene``: keep the scene in ``sim.scene_file`` (when ``sim.keep_scene``), and
+    start from the one kept there (the worker's cell, which must outlive a restart)."""
+    keep = keep_scene and settings.sim.keep_scene
     return SimCell(sim_config(settings), settings.cell.name,
                    mesh_vertices=settings.sim.mesh_vertices,
-                   tshirt_mesh=settings.sim.tshirt_mesh)
+                   tshirt_mesh=settings.sim.tshirt_mesh,
+                   scene_file=settings.sim.scene_file if keep else None)
 
 
 def build_cell(settings: Settings) -> OpenCell:
@@ -100,7 +104,7 @@ def build_cell(settings: Settings) -> OpenCell:
     says so in ``GET /cell``, and a stage that reaches for one gets ``DeviceUnavailable``.
     """
     if settings.cell.adapters == "sim":
-        sim = sim_cell(settings).connect()
+        sim = sim_cell(settings, keep_scene=True).connect()
         return OpenCell(sim.cell(), sim.close)
     why = "the Zenoh device adapters are not implemented yet"
     return OpenCell(Cell(name=settings.cell.name, adapters=settings.cell.adapters,

@@ -199,10 +199,12 @@ def ideal_fold(start: GarmentStart, options: Sequence[int] = ()
     return xy, marks
 
 
-def silhouette_iou(a: Points2, b: Points2, triangles: npt.NDArray[np.int64]) -> float:
-    """IoU of the silhouettes seen from above of one mesh at vertices ``a`` and ``b``."""
-    lo = np.minimum(a.min(axis=0), b.min(axis=0)) - 0.02
-    hi = np.maximum(a.max(axis=0), b.max(axis=0)) + 0.02
+def silhouettes(meshes: Sequence[Points2], triangles: npt.NDArray[np.int64]
+                ) -> list[npt.NDArray[np.bool_]]:
+    """The silhouettes seen from above of one mesh at each of several vertex positions
+    ((V, 2) each), rastered in one frame at :data:`RASTER_M`."""
+    lo = np.min([m.min(axis=0) for m in meshes], axis=0) - 0.02
+    hi = np.max([m.max(axis=0) for m in meshes], axis=0) + 0.02
     shape = (int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1)
 
     def raster(xy: Points2) -> npt.NDArray[np.bool_]:
@@ -214,7 +216,18 @@ def silhouette_iou(a: Points2, b: Points2, triangles: npt.NDArray[np.int64]) -> 
             cv2.fillConvexPoly(img, tri, 1, shift=4)
         return img.astype(bool)
 
-    return iou(raster(a), raster(b))
+    return [raster(m) for m in meshes]
+
+
+def silhouette_iou(a: Points2, b: Points2, triangles: npt.NDArray[np.int64]) -> float:
+    """IoU of the silhouettes seen from above of one mesh at vertices ``a`` and ``b``."""
+    sa, sb = silhouettes([a, b], triangles)
+    return iou(sa, sb)
+
+
+def silhouette_area(xy: Points2, triangles: npt.NDArray[np.int64]) -> float:
+    """The area (m²) of the mesh's silhouette seen from above at vertices ``xy``."""
+    return float(np.count_nonzero(silhouettes([xy], triangles)[0])) * RASTER_M**2
 
 
 def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()

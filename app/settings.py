@@ -93,6 +93,11 @@ class SimSettings(_Section):
     # The real T-shirt mesh (e.g. ../shared/data/meshes/softgym_T-shirt_onelayer.obj): when
     # set, T-shirts use it, decimated, instead of a sampled outline.
     tshirt_mesh: Path | None = None
+    # The worker keeps the simulated scene here while it runs and puts it back after a
+    # restart, as a real cell's garments would still lie where they were (see
+    # adapters/sim/scene_file.py). keep_scene = false starts every worker on an empty table.
+    keep_scene: bool = True
+    scene_file: Path = Path("./data/sim_scene.json")
 
     @field_validator("tshirt_mesh")
     @classmethod

@@ -100,6 +100,7 @@ class SimArm(Arm):
                 touched |= self.contacts()
         finally:
             self._moving = False
+            self.world.command_done()
         tol = self.world.config.tracking_tolerance_rad
         final = float(np.max(np.abs(self._joints(cid, body) - trajectory.positions[-1])))
         return Execution(
@@ -164,6 +165,7 @@ class SimArm(Arm):
             p.removeConstraint(anchor, physicsClientId=cid)
         self._anchors.clear()
         self._drive_fingers(FINGER_OPEN_M)
+        self.world.command_done()
 
     def close_gripper(self) -> Grasp:
         """Close the fingers and anchor the cloth vertices between them to the hand.
@@ -206,6 +208,7 @@ class SimArm(Arm):
             for v in near:
                 self._anchors.append(p.createSoftBodyAnchor(
                     cloth, int(v), body, PANDA_HAND_LINK, physicsClientId=cid))
+        self.world.command_done()
         return Grasp(holding=bool(self._anchors), width_m=self._finger_width(cid, body))
 
     def _drive_fingers(self, target_m: float) -> None:

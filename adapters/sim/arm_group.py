@@ -72,6 +72,7 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
                     worst[name] = max(worst[name], float(np.max(np.abs(
                         _joints(world, name) - target))))
                     touched[name] |= arms[name].contacts()
+    world.command_done()
     tol = world.config.tracking_tolerance_rad
     out = {}
     for name, traj in trajectories.items():

@@ -3,6 +3,7 @@ truth (for evaluation only: stages get a :class:`~domain.cell.Cell`, never this)
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -24,11 +25,20 @@ from adapters.sim.camera import (
 from adapters.sim.config import DEFAULT_MESH_VERTICES, SimConfig
 from adapters.sim.ground_truth import SimGroundTruth
 from adapters.sim.planner import SimPlanner
-from adapters.sim.workspace import HANG_POINT, SimWorkspace
-from adapters.sim.world import PANDA_HAND_LINK, SimWorld
+from adapters.sim.scene_file import SAVE_EVERY_S, SceneFile, SceneSnapshot
+from adapters.sim.workspace import HANG_POINT, SETTLE_STEPS, SimWorkspace
+from adapters.sim.world import (
+    PANDA_ARM_JOINTS,
+    PANDA_FINGER_JOINTS,
+    PANDA_HAND_LINK,
+    SimWorld,
+)
 from domain.cell import Cell
 from domain.frames import RgbdFrame, Transform
+from domain.jobs import Scenario
 from domain.ports import Camera
+
+_log = logging.getLogger("foldcell.sim.scene")
 
 TOP_CAMERA_HEIGHT_M = 1.5
 """The top camera looks straight down from here: it sees 1.68 x 1.26 m at the table, so the
@@ -50,9 +60,15 @@ class SimCell:
 
     def __init__(self, config: SimConfig, name: str = "cell-1", *,
                  mesh_vertices: int = DEFAULT_MESH_VERTICES,
-                 tshirt_mesh: Path | None = None) -> None:
+                 tshirt_mesh: Path | None = None, scene_file: Path | None = None) -> None:
+        """``scene_file``: where the scene is kept while the cell runs, and found again when
+        it connects (see :mod:`adapters.sim.scene_file`); not kept when None."""
         self.config = config
         self.name = name
+        self.scene_file = SceneFile(scene_file) if scene_file is not None else None
+        self._fingerprint = {"mesh_vertices": mesh_vertices, "seed": config.seed,
+                             "tshirt_mesh": None if tshirt_mesh is None else str(tshirt_mesh),
+                             "arm_scale": config.arm_scale, "time_step_s": config.time_step_s}
         self.world = SimWorld(config)
         self.planner = SimPlanner(self.world, seed=config.seed)
         self.arms: dict[str, SimArm] = {}
@@ -89,7 +105,74 @@ class SimCell:
             self.cameras[f"{arm}-wrist"] = SimCamera(
                 cid, f"{arm}-wrist", self._wrist_pose(arm), seed=self.config.seed + 2 + k,
                 light=light, liveness=alive)
+        if self.scene_file is not None:
+            snapshot = self.scene_file.load(self._fingerprint)
+            if snapshot is not None:
+                self.restore(snapshot)
+            self.world.tick_every_s = SAVE_EVERY_S
+            self.world.command_hooks.append(self.save_scene)
+            self.world.tick_hooks.append(self.save_scene)
         return self
+
+    # -- the scene kept on disk -----------------------------------------------------------------
+
+    def snapshot(self) -> SceneSnapshot:
+        """The world as it is now: its layout, every cloth vertex, every joint."""
+        cid = self.world.cid
+        layout = self.workspace.layout
+        out = SceneSnapshot(config=self._fingerprint, sim_time_s=self.world.sim_time_s)
+        if layout is not None:
+            out.scenario, out.garments, out.seed = layout[0].value, list(layout[1]), layout[2]
+            out.cloths = [np.round(g.vertices(self.world), 6).tolist()
+                          for g in self.workspace.garments]
+        for name, body in self.world.arms.items():
+            out.joints[name] = [float(s[0]) for s in
+                                p.getJointStates(body, PANDA_ARM_JOINTS, physicsClientId=cid)]
+            out.fingers[name] = float(p.getJointState(body, PANDA_FINGER_JOINTS[0],
+                                                      physicsClientId=cid)[0])
+        return out
+
+    def save_scene(self) -> None:
+        if self.scene_file is not None:
+            self.scene_file.save(self.snapshot())
+
+    def restore(self, snapshot: SceneSnapshot) -> None:
+        """Lay the snapshot's scenario out again and put its cloth and arms back."""
+        cid = self.world.cid
+        if snapshot.scenario is not None:
+            scenario = Scenario(snapshot.scenario)
+            self.workspace.prepare(scenario, snapshot.garments, snapshot.seed)
+            garments = self.workspace.garments
+            counts = [len(g.vertices(self.world)) for g in garments]
+            if scenario is not Scenario.SPREAD:
+                _log.warning("the simulated %s scene was laid out afresh from its seed "
+                             "(only spread scenes have their cloth put back)", scenario.value)
+            elif [len(c) for c in snapshot.cloths] != counts:
+                _log.warning("the simulated scene's cloth does not fit its layout; laid out "
+                             "afresh from its seed")
+            else:
+                for garment, verts in zip(garments, snapshot.cloths, strict=True):
+                    p.resetMeshData(garment.body, vertices=verts, physicsClientId=cid)
+        for name, body in self.world.arms.items():
+            joints = snapshot.joints.get(name)
+            if joints is None or len(joints) != len(PANDA_ARM_JOINTS):
+                continue
+            for j, q in zip(PANDA_ARM_JOINTS, joints, strict=True):
+                p.resetJointState(body, j, q, physicsClientId=cid)
+            for j in PANDA_FINGER_JOINTS:
+                p.resetJointState(body, j, snapshot.fingers.get(name, 0.04),
+                                  physicsClientId=cid)
+            p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
+                                        targetPositions=joints, physicsClientId=cid)
+            p.setJointMotorControlArray(body, PANDA_FINGER_JOINTS, p.POSITION_CONTROL,
+                                        targetPositions=[snapshot.fingers.get(name, 0.04)] * 2,
+                                        physicsClientId=cid)
+        # A cloth that was lifted when the snapshot was taken comes back lying free: let it
+        # come to rest before anything looks at it.
+        self.world.step(SETTLE_STEPS)
+        _log.info("the simulated scene was restored from %s (%s, seed %s)",
+                  self.scene_file.path if self.scene_file else "a snapshot",
+                  snapshot.scenario or "no garment", snapshot.seed)
 
     def _alive(self) -> bool:
         return self.world.connected

@@ -74,6 +74,9 @@ class SimWorkspace(Workspace):
         self.pile: PileTruth | None = None
         self.grasped: tuple[str, int] | None = None  # (arm, vertex) of a hanging garment
         self.hung_by_lowest = False  # whether it hangs by its lowest point
+        # How the scene now on the table was laid out (scenario, categories, seed), once
+        # it is: the scene file records it, to lay it out again after a restart.
+        self.layout: tuple[Scenario, tuple[str, ...], int | None] | None = None
 
     def reset(self) -> None:
         """Remove every garment and bring both arms home with open grippers."""
@@ -90,6 +93,7 @@ class SimWorkspace(Workspace):
         self.garments.clear()
         self.grasped = None
         self.hung_by_lowest = False
+        self.layout = None
         cid = self.world.cid
         for body in self.world.arms.values():
             for j, q in zip(PANDA_ARM_JOINTS, PANDA_HOME, strict=True):
@@ -130,6 +134,8 @@ class SimWorkspace(Workspace):
                 raise InvalidInput(f"the simulated {garment.category.value} became unstable "
                                    f"while laying out {scenario.value} (seed {seed}); try "
                                    "another seed")
+        self.layout = (scenario, tuple(g.value for g in categories), seed)
+        self.world.command_done()
 
     # -- scenarios --------------------------------------------------------------------------
 

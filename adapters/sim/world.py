@@ -49,6 +49,12 @@ class SimWorld:
         self._asset_count = 0
         # Run (and cleared) when a gripper closes: e.g. releasing a folded layer's pins.
         self.grasp_hooks: list[Callable[[], None]] = []
+        # Run at the end of every command (a motion, a gripper action, a layout), and every
+        # ``tick_every_s`` of simulated time while stepping: the scene file's writer.
+        self.command_hooks: list[Callable[[], None]] = []
+        self.tick_hooks: list[Callable[[], None]] = []
+        self.tick_every_s = 0.25
+        self._next_tick_s = 0.0
         self.sim_time_s = 0.0
 
     # -- lifetime ---------------------------------------------------------------------------
@@ -116,7 +122,16 @@ class SimWorld:
         cid = self.cid
         for _ in range(n):
             p.stepSimulation(physicsClientId=cid)
-        self.sim_time_s += n * self.config.time_step_s
+            self.sim_time_s += self.config.time_step_s
+            if self.tick_hooks and self.sim_time_s >= self._next_tick_s:
+                self._next_tick_s = self.sim_time_s + self.tick_every_s
+                for hook in self.tick_hooks:
+                    hook()
+
+    def command_done(self) -> None:
+        """A command has finished: run the command hooks."""
+        for hook in self.command_hooks:
+            hook()
 
     # -- the scene --------------------------------------------------------------------------
 

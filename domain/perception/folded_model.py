@@ -30,6 +30,11 @@ between them (the thesis removes "the vertices in the proximity" without a figur
 a waist corner 19 cm from the axis of a pair of pants)."""
 
 
+STRAIGHT_RAD = np.radians(8.0)
+"""A kept vertex whose inner angle in the folded polygon is within this of straight is
+removed too."""
+
+
 def vertex_arcs(polygon: Polygon) -> tuple[npt.NDArray[np.float64], float]:
     """(M,) arc length from vertex 0 to each vertex, clockwise along the outline, and the
     perimeter."""
@@ -79,6 +84,18 @@ def fold_polygon(polygon: Polygon, start: Point, end: Point, *,
     kept = [int(i) for i in order if keep[i]]
     folded = np.vstack([p[kept], f[None], t[None]])
     origin = np.array([*kept, -1, -2], dtype=np.int64)
+    # A kept vertex the fold leaves on a straight edge (a pair of pants' hem corner once the
+    # legs lie on each other, at 4-7 degrees from straight) is no landmark: the matching
+    # puts it anywhere along the edge, and squeezed next to a fold's end it pulls that end
+    # off its corner (measured: a third fold of a pair of pants checked 22 cm off).
+    while len(folded) > 3:
+        bend = np.abs(inner_angles(folded) - np.pi)
+        bend[origin < 0] = np.inf
+        k = int(np.argmin(bend))
+        if bend[k] >= STRAIGHT_RAD:
+            break
+        folded = np.delete(folded, k, axis=0)
+        origin = np.delete(origin, k)
     return folded, origin
 
 

@@ -44,6 +44,9 @@ TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
 """Each yaw straight down, then leaning away from the robot (+y), then towards it: measured
 by IK on a 10 cm grid, the Pandas reach 10 cm further across the table with the wrist held
 back, and the table right in front of their bases with the wrist held out."""
+ARMS_PIVOT_XY = (0.0, -1.0)
+"""A point behind the arms' bases (world metres; the table's centre is the origin, the arms
+stand at its -y edge), about which the grasp points' bearings assign the arms."""
 MIN_ARM_GAP_M = 0.3
 """Two grasp points nearer than this are held by one arm at their middle: two Pandas
 folding 25–30 cm apart met at the elbows (measured, in the simulated cell)."""
@@ -93,14 +96,22 @@ class ArmFold:
 
 
 def assign_arms(points: Sequence[npt.ArrayLike], *, swap: bool = False) -> list[str]:
-    """An arm for each of one or two grasp points: the right arm takes the point further to
-    +x; a single point goes to the arm on its side of the table. ``swap``: the other way
-    round (when a garment lies far to one side, the far arm may reach the nearer point)."""
+    """An arm for each of one or two grasp points: the right arm takes the point further
+    clockwise seen from behind the arms (:data:`ARMS_PIVOT_XY`), the left arm the other; a
+    single point goes to the arm on its side of the table. ``swap``: the other way round
+    (when a garment lies far to one side, the far arm may reach the nearer point).
+
+    Seen from behind the arms rather than by x alone: two points one behind the other on
+    one side (a top's side fold holds its bottom corner and its shoulder) go to the arm on
+    that side for the near one and the other arm for the far one, whose reach then passes
+    clear of the first hand instead of crossing it (measured: by x, a shirt's side fold put
+    the arms into each other)."""
     pts = [np.asarray(p, dtype=np.float64) for p in points]
     if len(pts) == 1:
         names = ["right" if pts[0][0] >= 0 else "left"]
     elif len(pts) == 2:
-        names = ["right", "left"] if pts[0][0] >= pts[1][0] else ["left", "right"]
+        bearing = [math.atan2(p[1] - ARMS_PIVOT_XY[1], p[0] - ARMS_PIVOT_XY[0]) for p in pts]
+        names = ["right", "left"] if bearing[0] <= bearing[1] else ["left", "right"]
     else:
         raise InvalidInput(f"a fold grasps one or two points, not {len(pts)}")
     other = {"left": "right", "right": "left"}

@@ -31,6 +31,17 @@ CROSSING_SLACK = 1e-6
 """How far past an edge's ends (a share of its length) a line still crosses it."""
 SIDE_FOLD_SHARE = 0.25
 """A top's side is folded in along an axis a quarter of the hem's width in from it."""
+SLEEVE_AXIS_DROP_M = 0.02
+"""A long sleeve's fold axis meets the side seam this far below the armpit: through the
+armpit itself, rounding could leave the axis outside the body."""
+SLEEVE_HEM_MARGIN_M = 0.03
+"""A long sleeve folded along the side ends at least this far above the hem (when the
+sleeve-inward turn it takes allows, see :data:`SLEEVE_MIN_LEAN_RAD`)."""
+SLEEVE_MIN_LEAN_RAD = 0.21
+"""The sleeve fold's axis leans out from the side seam by at least this much (12°): along
+the seam it would run down the garment's edge, and nearer than the folded models'
+straightness bound (8°, ``folded_model.STRAIGHT_RAD``) its end on the seam would be
+dropped from the folded model, and the side fold could not be placed by it."""
 
 
 @dataclass(frozen=True)
@@ -209,47 +220,107 @@ def _bottoms_in_half(label: str) -> Planner:
     return plan
 
 
-def _side_with_sleeve(side: str, label: str) -> Planner:
+def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
+                      top: str | None = None, other: str | None = None) -> Planner:
     """A top's side and its sleeve folded in along the side seam's direction, a quarter of
     the hem's width in from the side (thesis Fig. 4.2 i–j; §3.9: bottom corners and armpits
     place the axis, not the shoulders); held at the bottom corner and at the middle of the
-    sleeve's end."""
+    sleeve's end.
+
+    A shirt, its sleeves already folded along the sides, names its vertices otherwise: the
+    side seam's upper end is the sleeve fold's end there (``armpit``), and the side is held
+    at its top corner, the sleeve fold's end on the shoulders (``top``), instead of a wrist.
+    ``other``: the hem's other end (the other bottom corner, or the first side fold's end on
+    the hem)."""
+    armpit = armpit or f"{side}-armpit"
+    other = other or ("bottom-left" if side == "right" else "fold-1-start")
 
     def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
         corner = _at(names, poly, f"bottom-{side}")
-        armpit = _at(names, poly, f"{side}-armpit")
-        # The hem's other end: the other bottom corner, or the first fold's end on the hem.
-        other = ("bottom-left" if side == "right" else "fold-1-start")
+        if armpit in names or top is None:
+            seam_top = _at(names, poly, armpit)
+        else:
+            # A steep sleeve, folded along the side, leaves its fold's end on the seam at a
+            # few degrees from straight, and the folded model drops it: the side then runs
+            # to the next vertex up (clockwise after the right corner, before the left).
+            k = names.index(f"bottom-{side}") + (1 if side == "right" else -1)
+            seam_top = poly[k % len(poly)]
         hem = _at(names, poly, other) - corner
         share = SIDE_FOLD_SHARE if side == "right" else SIDE_FOLD_SHARE / (1 - SIDE_FOLD_SHARE)
         point = corner + share * hem
-        wrist = _mid(_at(names, poly, f"{side}-sleeve-inner"),
-                     _at(names, poly, f"{side}-sleeve-outer"))
-        inside = point + 0.5 * (armpit - corner)  # a point of the axis inside the body
-        return _axis_across(names, poly, inside, armpit - corner, corner, label,
-                            (corner, wrist))
+        if top is None:
+            held = _mid(_at(names, poly, f"{side}-sleeve-inner"),
+                        _at(names, poly, f"{side}-sleeve-outer"))
+        else:
+            held = _at(names, poly, top)
+        inside = point + 0.5 * (seam_top - corner)  # a point of the axis inside the body
+        return _axis_across(names, poly, inside, seam_top - corner, corner, label,
+                            (corner, held))
 
     return plan
 
 
-def _bottom_over_top(names: tuple[str, ...], poly: Polygon) -> Fold:
+def _sleeve_along_side(side: str, label: str) -> Planner:
+    """A long sleeve folded down onto the body along its side (the shirt's sequence: "as the
+    T-shirt, with the long sleeves folded along the side"); held at the middle of its wrist
+    (§3.8). The axis meets the side seam just below the armpit and bisects the sleeve's
+    underarm seam and the side seam, so the mirrored underarm seam lies along the side. A
+    sleeve longer than the side would hang past the hem: its mirror is then turned in over
+    the body, just enough to end :data:`SLEEVE_HEM_MARGIN_M` above the hem."""
+
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        armpit = _at(names, poly, f"{side}-armpit")
+        corner = _at(names, poly, f"bottom-{side}")
+        other = _at(names, poly, "bottom-left" if side == "right" else "bottom-right")
+        inner = _at(names, poly, f"{side}-sleeve-inner")
+        outer = _at(names, poly, f"{side}-sleeve-outer")
+        wrist = _mid(inner, outer)
+        down = corner - armpit
+        side_length = float(np.linalg.norm(down))
+        down /= side_length
+        under = (inner - armpit) / np.linalg.norm(inner - armpit)
+        across = other - corner
+        inward = across - float(across @ down) * down
+        inward /= np.linalg.norm(inward)
+        seam_point = armpit + SLEEVE_AXIS_DROP_M * down
+        # Turned in no further than the underarm seam leans out: past that the axis would
+        # lean inwards below the armpit and leave the body through the side seam twice.
+        lean = float(np.arctan2(-(under @ inward), under @ down))
+        turns = np.arange(0.0, max(lean - 2.0 * SLEEVE_MIN_LEAN_RAD, 0.0) + 1e-9,
+                          np.radians(1.0))
+        targets = np.cos(turns)[:, None] * down + np.sin(turns)[:, None] * inward
+        axes = under + targets
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        # Where each axis mirrors the cuff's corners: how far down the side they end.
+        cuff = np.stack([inner, outer]) - seam_point
+        along = np.einsum("ki,ci->kc", axes, cuff)
+        mirrored = 2.0 * along[:, :, None] * axes[:, None, :] - cuff[None]
+        reach = (mirrored @ down).max(axis=1) + SLEEVE_AXIS_DROP_M
+        fits = np.flatnonzero(reach <= side_length - SLEEVE_HEM_MARGIN_M)
+        direction = axes[fits[0] if fits.size else -1]
+        # Just off the seam, into the body: with a steep sleeve and narrow shoulders the
+        # cloth above the armpit is only a few centimetres deep.
+        normal = np.array([-direction[1], direction[0]])
+        inside = seam_point + 0.005 * np.sign(normal @ inward) * normal
+        return _axis_across(names, poly, inside, direction, wrist, label, (wrist,))
+
+    return plan
+
+
+def _bottom_over_top(first_side: int = 1) -> Planner:
     """The side-folded top in half, its hem brought up over its shoulders (Fig. 4.2 k); held
-    at the hem's two ends, which the side folds made."""
-    hem = (_at(names, poly, "fold-1-start"), _at(names, poly, "fold-2-end"))
-    top = _mid(_at(names, poly, "fold-1-end"), _at(names, poly, "fold-2-start"))
-    bottom = _mid(*hem)
-    length = top - bottom
-    return _axis_across(names, poly, _mid(top, bottom), np.array([-length[1], length[0]]),
-                        bottom, "bottom over top", hem)
+    at the hem's two ends, which the side folds (numbered ``first_side`` and the next) made."""
+    right, left = f"fold-{first_side}", f"fold-{first_side + 1}"
 
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        hem = (_at(names, poly, f"{right}-start"), _at(names, poly, f"{left}-end"))
+        top = _mid(_at(names, poly, f"{right}-end"), _at(names, poly, f"{left}-start"))
+        bottom = _mid(*hem)
+        length = top - bottom
+        return _axis_across(names, poly, _mid(top, bottom), np.array([-length[1], length[0]]),
+                            bottom, "bottom over top", hem)
 
-class NoFoldSequence(PlanningFailed):
-    """The category has no fold sequence (yet): no attempt will plan one."""
-
-
-def _no_plan(names: tuple[str, ...], poly: Polygon) -> Fold:
-    raise NoFoldSequence("no fold sequence for long-sleeved shirts yet: their sleeves must "
-                         "be folded along the side, which is not planned")
+    return plan
 
 
 _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
@@ -260,8 +331,14 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
                             _bottoms_in_half("in half again")),
     GarmentCategory.TSHIRT: (_side_with_sleeve("right", "right side with sleeve"),
                              _side_with_sleeve("left", "left side with sleeve"),
-                             _bottom_over_top),
-    GarmentCategory.SHIRT: (_no_plan,),
+                             _bottom_over_top()),
+    GarmentCategory.SHIRT: (_sleeve_along_side("right", "right sleeve along the side"),
+                            _sleeve_along_side("left", "left sleeve along the side"),
+                            _side_with_sleeve("right", "right side", armpit="fold-1-start",
+                                              top="fold-1-end"),
+                            _side_with_sleeve("left", "left side", armpit="fold-2-end",
+                                              top="fold-2-start", other="fold-3-start"),
+                            _bottom_over_top(3)),
 }
 
 _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {

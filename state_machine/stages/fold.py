@@ -51,7 +51,7 @@ from domain.perception.projection import heights_at, pixels_to_table, world_to_p
 from domain.perception.segmentation import segment
 from domain.perception.spread_pose import ModelFit, SpreadPerception, fit_contour, fit_models
 from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold, arm_folds
-from domain.planning.fold_plans import Fold, NoFoldSequence, fold_count, fold_options
+from domain.planning.fold_plans import Fold, fold_count, fold_options
 from state_machine.context import StageContext
 from state_machine.registry import StageRegistry
 
@@ -61,8 +61,8 @@ LAYER_LIFT_M = 0.005
 MAX_COST_PER_VERTEX = 25.0
 """A folded model fitted at a higher mean cost per vertex than this fails the check."""
 MAX_VERTEX_OFFSET_M = 0.10
-"""A vertex of the folded model fitted farther than this from where the fold should have put
-it fails the check: a fold gone wrong, not a sloppy one (the final IoU grades those; a
+"""A vertex where the fold should have put it, with no fitted vertex within this distance,
+fails the check: a fold gone wrong, not a sloppy one (the final IoU grades those; a
 metre-wide towel's good folds land their corners 5–6 cm off)."""
 SAFE_HEIGHT_M = 0.12
 """Before going back to rest, a tool lower than this above the table rises first."""
@@ -135,7 +135,7 @@ class FoldStage:
         self.cloth_moved = False
         try:
             outcome = self._run(ctx, perception, state, timer)
-        except (ArmNotAtRest, NoFoldSequence) as exc:
+        except ArmNotAtRest as exc:
             outcome = StageOutcome.failure(exc.code, exc.message)
         except (GraspFailed, IkFailed, PlanningFailed) as exc:
             # Nothing moved the cloth: there is no fold to look for.
@@ -324,8 +324,9 @@ class FoldStage:
         state["last_offset_m"] = round(offset, 4)
         ctx.save(state)
         if offset > MAX_VERTEX_OFFSET_M:
-            return (f"{name} lies {offset * 100:.1f} cm from where fold {pending['fold']} "
-                    f"should have put it (at most {MAX_VERTEX_OFFSET_M * 100:.0f} cm)"), view
+            return (f"no vertex lies within {offset * 100:.1f} cm of where fold "
+                    f"{pending['fold']} should have put {name} (at most "
+                    f"{MAX_VERTEX_OFFSET_M * 100:.0f} cm)"), view
         return None, view
 
     # -- motion -------------------------------------------------------------------------------
@@ -372,12 +373,18 @@ class FoldStage:
 
     def _to_rest(self, ctx: StageContext, state: dict[str, Any], timer: _Timer,
                  arms: Sequence[str]) -> None:
+        """Each arm back to its rest pose, one after the other: each path is planned around
+        the other arm where it stands (planned together, two arms that had folded side by
+        side met on their ways back). The arm nearer the robot goes first, out of the way
+        of the one reaching past it."""
         planner = ctx.cell.require_planner()
-        t0 = time.perf_counter()
-        plans = {a: planner.plan(a, _pose(state["rest"][a])) for a in arms if a in state["rest"]}
-        timer.planning_s += time.perf_counter() - t0
-        if plans:
-            self._move(ctx, plans, timer, "way to rest")
+        for arm in sorted(arms, key=lambda a: ctx.cell.arm(a).state().tcp.position[1]):
+            if arm not in state["rest"]:
+                continue
+            t0 = time.perf_counter()
+            plan = planner.plan(arm, _pose(state["rest"][arm]))
+            timer.planning_s += time.perf_counter() - t0
+            self._move(ctx, {arm: plan}, timer, "way to rest")
 
     def _make_safe(self, ctx: StageContext, state: dict[str, Any], timer: _Timer) -> None:
         """After a failure or a cut-off attempt: let go, rise, and go back to rest, so the
@@ -473,16 +480,20 @@ def _expected_vertices(names: Sequence[str], fit: ModelFit, start_px: npt.ArrayL
 
 def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
                     frame: RgbdFrame) -> tuple[float, str]:
-    """The largest distance on the table (m) between a fitted vertex and where it was
-    expected, and that vertex's name."""
-    names = [n for n in fit.names if n in expected]
+    """The largest distance on the table (m) from where a vertex was expected to the nearest
+    fitted vertex, and that vertex's name.
+
+    The nearest vertex, whatever its name: a folded towel or a folded pair of pants is
+    nearly a rectangle, whose vertices the matching may name one place round (or squeeze
+    two into one corner); a fold that went wrong leaves no vertex near where one should be.
+    """
+    names = [n for n in expected if n in fit.names]
     if not names:
         return 0.0, ""
-    seen = pixels_to_table([fit.landmarks[n] for n in names], frame.intrinsics,
-                           frame.camera_to_world)
+    seen = pixels_to_table(fit.polygon, frame.intrinsics, frame.camera_to_world)
     want = pixels_to_table([expected[n] for n in names], frame.intrinsics,
                            frame.camera_to_world)
-    dist = np.linalg.norm((seen - want)[:, :2], axis=1)
+    dist = np.linalg.norm(want[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1)
     k = int(np.argmax(dist))
     return float(dist[k]), names[k]
 

@@ -63,14 +63,16 @@ def free_port() -> int:
         return port
 
 
-def write_config(directory: Path, port: int) -> Path:
+def write_config(directory: Path, port: int, *, test_stages: bool = True) -> Path:
     """Write a ``foldcell.toml`` that keeps all state in ``directory``; return its path.
 
-    SQLite store, artifacts and the generated operator token all live under ``directory``,
-    the API listens on loopback at ``port``, and the test stage handlers are plugged in.
+    SQLite store, artifacts, the generated operator token and the simulated scene all live
+    under ``directory``, the API listens on loopback at ``port``, and the test stage
+    handlers are plugged in (unless ``test_stages`` is false: the real stages run).
     """
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / "foldcell.toml"
+    modules = f'"{STAGE_MODULE}"' if test_stages else ""
     path.write_text(
         "log_level = \"info\"\n\n"
         "[store]\n"
@@ -81,8 +83,10 @@ def write_config(directory: Path, port: int) -> Path:
         "host = \"127.0.0.1\"\n"
         f"port = {port}\n"
         f"token_file = \"{directory / 'operator.token'}\"\n\n"
+        "[sim]\n"
+        f"scene_file = \"{directory / 'sim_scene.json'}\"\n\n"
         "[stages]\n"
-        f"modules = [\"{STAGE_MODULE}\"]\n"
+        f"modules = [{modules}]\n"
     )
     return path
 
@@ -356,10 +360,11 @@ class ServiceDir:
 
     @classmethod
     def create(cls, directory: Path, *, steps: int, step_s: float, busy: bool = False,
-               extra_env: dict[str, str] | None = None) -> ServiceDir:
+               extra_env: dict[str, str] | None = None,
+               test_stages: bool = True) -> ServiceDir:
         """Write the config for a fresh service in ``directory`` (on a free port)."""
         port = free_port()
-        write_config(directory, port)
+        write_config(directory, port, test_stages=test_stages)
         return cls(directory, port, steps, step_s, busy, dict(extra_env or {}))
 
     @property

@@ -4,6 +4,7 @@ virtually as §3.7 folds the model."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -129,9 +130,63 @@ def test_a_tshirt_folds_its_sides_with_their_sleeves_then_bottom_over_top() -> N
                                      _at(names, poly, "fold-2-end")])
 
 
+@pytest.mark.parametrize("seed", [0, 2, 3, 31])
+def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -> None:
+    names, poly = _pose(GarmentCategory.SHIRT, seed)
+    body = cv2_contour(poly)
+    assert fold_count("shirt") == 5
+    for s, side in ((1, "right"), (2, "left")):
+        fold = plan_fold("shirt", s - 1, names, poly)
+        _check_ends(names, poly, fold)
+        armpit, corner = _at(names, poly, f"{side}-armpit"), _at(names, poly, f"bottom-{side}")
+        seam = (corner - armpit) / np.linalg.norm(corner - armpit)
+        assert _off_axis(fold, armpit + 0.02 * seam) < CM  # through the seam below the armpit
+        inner = _at(names, poly, f"{side}-sleeve-inner")
+        wrist = (inner + _at(names, poly, f"{side}-sleeve-outer")) / 2
+        assert np.allclose(fold.grasps, [wrist])  # one arm, at the wrist's middle
+        # The sleeve's underarm seam, mirrored, lies along the side seam or in over the body;
+        # it ends above the hem unless the sleeve is longer than the side.
+        d = fold.direction
+        r = inner - fold.start
+        mirrored = fold.start + 2 * (r @ d) * d - r
+        inward = np.array([-seam[1], seam[0]])
+        inward *= np.sign(inward @ (_at(names, poly, "bottom-left") + _at(names, poly,
+                                    "bottom-right") - 2 * corner))
+        assert (mirrored - armpit) @ inward > -CM
+        if np.linalg.norm(inner - armpit) < np.linalg.norm(corner - armpit):
+            assert cv2.pointPolygonTest(body, tuple(map(float, mirrored)), True) > -CM
+        names, poly = _fold(names, poly, fold, s)
+    bl, br = _at(names, poly, "bottom-left"), _at(names, poly, "bottom-right")
+    width = float(np.linalg.norm(bl - br))
+    for s, side, seam_end, top in ((3, "right", "fold-1-start", "fold-1-end"),
+                                   (4, "left", "fold-2-end", "fold-2-start")):
+        fold = plan_fold("shirt", s - 1, names, poly)
+        _check_ends(names, poly, fold)
+        corner = _at(names, poly, f"bottom-{side}")
+        k = names.index(f"bottom-{side}") + (1 if side == "right" else -1)
+        # Dropped as straight, the sleeve fold's end on the seam: the side runs to the next
+        # vertex up.
+        seam_top = seam_end if seam_end in names else names[k % len(names)]
+        assert _angle_deg(fold.direction, _at(names, poly, seam_top) - corner) < 1.0
+        assert _off_axis(fold, corner) == pytest.approx(width / 4, abs=CM)
+        # Held at the side's two corners: the hem's and the top one the sleeve fold made.
+        assert np.allclose(fold.grasps, [corner, _at(names, poly, top)])
+        names, poly = _fold(names, poly, fold, s)
+    fold = plan_fold("shirt", 4, names, poly)
+    _check_ends(names, poly, fold)
+    hem = (_at(names, poly, "fold-3-start") + _at(names, poly, "fold-4-end")) / 2
+    top = (_at(names, poly, "fold-3-end") + _at(names, poly, "fold-4-start")) / 2
+    assert _angle_deg(fold.direction, top - hem) == pytest.approx(90.0, abs=1.0)
+    assert _off_axis(fold, (hem + top) / 2) < CM
+
+
+def cv2_contour(poly: np.ndarray) -> np.ndarray:
+    return poly.astype(np.float32).reshape(-1, 1, 2)
+
+
 def test_a_fold_placed_by_a_vertex_that_was_not_fitted_fails_clearly() -> None:
     names, poly = _pose(GarmentCategory.TSHIRT, 1)
     with pytest.raises(PlanningFailed, match="no 'fold-1-start'"):
         plan_fold("tshirt", 1, names, poly)
-    with pytest.raises(PlanningFailed, match="long-sleeved shirts"):
-        plan_fold("shirt", 0, names, poly)
+    with pytest.raises(PlanningFailed, match="no 'fold-1-end'"):
+        plan_fold("shirt", 2, names, poly)

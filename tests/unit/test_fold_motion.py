@@ -30,6 +30,9 @@ def test_the_right_arm_takes_the_point_further_right_unless_swapped() -> None:
     assert assign_arms([(0.2, 0.0), (-0.1, 0.0)]) == ["right", "left"]
     assert assign_arms([(-0.2, 0.0), (0.1, 0.0)]) == ["left", "right"]
     assert assign_arms([(-0.2, 0.0)]) == ["left"]
+    # One behind the other on the left: the left arm takes the near one, the right arm
+    # reaches past it to the far one.
+    assert assign_arms([(-0.3, -0.3), (-0.3, 0.4)]) == ["left", "right"]
     assert assign_arms([(0.2, 0.0), (-0.1, 0.0)], swap=True) == ["left", "right"]
     with pytest.raises(InvalidInput):
         assign_arms([(0, 0)] * 3)

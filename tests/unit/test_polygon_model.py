@@ -84,6 +84,15 @@ def test_folding_a_rectangle_in_half_keeps_the_unfolded_half() -> None:
     assert folded.tolist() == [[0, 1], [0, 0], [1, 0], [1, 1]]
 
 
+def test_a_fold_that_leaves_a_vertex_on_a_straight_edge_drops_it() -> None:
+    # The rectangle with a vertex 2 cm off its left edge's middle (1.1° from straight): no
+    # landmark once folded, whereas the left edge's true corners stay.
+    notched = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [0.01, 0.5]])
+    folded, origin = fold_polygon(notched, np.array([1.0, 0.0]), np.array([1.0, 1.0]))
+    assert origin.tolist() == [3, 0, -1, -2]
+    assert folded.tolist() == [[0, 1], [0, 0], [1, 0], [1, 1]]
+
+
 def test_folded_model_takes_its_means_from_the_fit_and_the_least_variance() -> None:
     model = PolygonalModel("towel", ("c1", "c2", "c3", "c4"), np.full(4, np.pi / 2),
                            np.array([0.01, 0.02, 0.03, 0.04]), np.array([0.3, 0.2, 0.3, 0.2]),
