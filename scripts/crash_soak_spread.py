@@ -26,6 +26,7 @@ failed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import random
 import sys
@@ -33,6 +34,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -84,8 +86,8 @@ class Trial:
         extra = f"; {'; '.join(self.problems)}" if self.problems else ""
         return (f"trial {self.index:3d}: {self.category} seed {self.seed}, killed "
                 f"{self.kill_after_s:5.1f} s into the fold stage → {self.status}, "
-                f"{self.folds} folds, {doubt}, area {ratio} of the ideal, IoU {iou}"
-                f"{extra} · {verdict}")
+                f"{'?' if self.folds is None else self.folds} folds, {doubt}, "
+                f"area {ratio} of the ideal, IoU {iou}{extra} · {verdict}")
 
 
 def kill_during_fold(svc: ServiceDir, trial: Trial) -> str:
@@ -131,6 +133,10 @@ def check_scene(svc: ServiceDir, trial: Trial, job_id: str, truth: SimCell) -> N
         trial.problems.append(f"the final scene holds {len(scene['cloths'])} garments")
         return
     final = np.asarray(scene["cloths"][0], dtype=np.float64)[:, :2]
+    if len(final) != len(start.xy):
+        trial.problems.append(f"the final scene's cloth has {len(final)} vertices, the "
+                              f"garment laid out {len(start.xy)}")
+        return
     ideal, _ = ideal_fold(start, options)
     trial.iou = silhouette_iou(final, ideal, start.triangles)
     trial.area_ratio = (silhouette_area(final, start.triangles)
@@ -146,16 +152,20 @@ def run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell) -> None:
             trial.problems.append(f"before the kill: {exc}".splitlines()[0])
             return
         events: list[SseEvent] = []
-        with svc.start() as server:
+        job: dict[str, Any] = {}
+        try:
+            server = svc.start()
+        except HarnessError as exc:
+            trial.problems.append(f"the restart: {exc}".splitlines()[0][:300])
+            return
+        with server:
             try:
                 job = server.wait_for_status(job_id, "done", args.finish_timeout)
                 events = server.all_events(job_id)
             except (HarnessError, httpx.HTTPError) as exc:
                 trial.problems.append(str(exc).splitlines()[0][:300])
-                try:
+                with contextlib.suppress(HarnessError, httpx.HTTPError):
                     job = server.job(job_id)
-                except (HarnessError, httpx.HTTPError):
-                    job = {}
         trial.status = str(job.get("status", "lost"))
         fold = next((r for r in job.get("stages", []) if r["stage"] == "fold"), None)
         if fold is not None:

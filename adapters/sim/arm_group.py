@@ -49,6 +49,7 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
     started = time.perf_counter()
     stopped = False
     with contextlib.ExitStack() as moving:
+        moving.callback(world.command_done)
         for name in trajectories:
             moving.enter_context(arms[name].motion())
         for k in range(steps + SETTLE_STEPS):
@@ -72,7 +73,6 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
                     worst[name] = max(worst[name], float(np.max(np.abs(
                         _joints(world, name) - target))))
                     touched[name] |= arms[name].contacts()
-    world.command_done()
     tol = world.config.tracking_tolerance_rad
     out = {}
     for name, traj in trajectories.items():

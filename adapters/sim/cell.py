@@ -3,6 +3,7 @@ truth (for evaluation only: stages get a :class:`~domain.cell.Cell`, never this)
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from collections.abc import Callable
@@ -23,10 +24,11 @@ from adapters.sim.camera import (
     look_at,
 )
 from adapters.sim.config import DEFAULT_MESH_VERTICES, SimConfig
+from adapters.sim.garment import SimGarment
 from adapters.sim.ground_truth import SimGroundTruth
 from adapters.sim.planner import SimPlanner
 from adapters.sim.scene_file import SAVE_EVERY_S, SceneFile, SceneSnapshot
-from adapters.sim.workspace import HANG_POINT, SETTLE_STEPS, SimWorkspace
+from adapters.sim.workspace import HANG_POINT, SETTLE_STEPS, UNSTABLE_M, SimWorkspace
 from adapters.sim.world import (
     PANDA_ARM_JOINTS,
     PANDA_FINGER_JOINTS,
@@ -34,6 +36,7 @@ from adapters.sim.world import (
     SimWorld,
 )
 from domain.cell import Cell
+from domain.errors import InvalidInput
 from domain.frames import RgbdFrame, Transform
 from domain.jobs import Scenario
 from domain.ports import Camera
@@ -66,6 +69,7 @@ class SimCell:
         self.config = config
         self.name = name
         self.scene_file = SceneFile(scene_file) if scene_file is not None else None
+        self._save_failed = False
         self._fingerprint = {"mesh_vertices": mesh_vertices, "seed": config.seed,
                              "tshirt_mesh": None if tshirt_mesh is None else str(tshirt_mesh),
                              "arm_scale": config.arm_scale, "time_step_s": config.time_step_s}
@@ -105,10 +109,16 @@ class SimCell:
             self.cameras[f"{arm}-wrist"] = SimCamera(
                 cid, f"{arm}-wrist", self._wrist_pose(arm), seed=self.config.seed + 2 + k,
                 light=light, liveness=alive)
-        if self.scene_file is not None:
+        if self.scene_file is not None and self.save_scene not in self.world.command_hooks:
             snapshot = self.scene_file.load(self._fingerprint)
             if snapshot is not None:
-                self.restore(snapshot)
+                try:
+                    self.restore(snapshot)
+                except Exception:  # whatever it was, the worker must still start
+                    _log.exception("the simulated scene in %s could not be put back; "
+                                   "starting on an empty table", self.scene_file.path)
+                    self.scene_file.set_aside()
+                    self.workspace.reset()
             self.world.tick_every_s = SAVE_EVERY_S
             self.world.command_hooks.append(self.save_scene)
             self.world.tick_hooks.append(self.save_scene)
@@ -125,6 +135,7 @@ class SimCell:
             out.scenario, out.garments, out.seed = layout[0].value, list(layout[1]), layout[2]
             out.cloths = [np.round(g.vertices(self.world), 6).tolist()
                           for g in self.workspace.garments]
+            out.meshes = [_mesh_digest(g) for g in self.workspace.garments]
         for name, body in self.world.arms.items():
             out.joints[name] = [float(s[0]) for s in
                                 p.getJointStates(body, PANDA_ARM_JOINTS, physicsClientId=cid)]
@@ -133,26 +144,44 @@ class SimCell:
         return out
 
     def save_scene(self) -> None:
-        if self.scene_file is not None:
-            self.scene_file.save(self.snapshot())
+        """Write the scene file (best-effort: a failed write is logged, the motion goes on;
+        a cloth that is not finite, blown up, is not written over the last good scene)."""
+        if self.scene_file is None:
+            return
+        try:
+            snapshot = self.snapshot()
+            if not all(np.isfinite(np.asarray(c, dtype=np.float64)).all()
+                       for c in snapshot.cloths):
+                return
+            self.scene_file.save(snapshot)
+        except (OSError, ValueError) as exc:
+            if not self._save_failed:
+                _log.warning("could not keep the simulated scene in %s: %s",
+                             self.scene_file.path, exc)
+            self._save_failed = True
+        else:
+            self._save_failed = False
 
     def restore(self, snapshot: SceneSnapshot) -> None:
         """Lay the snapshot's scenario out again and put its cloth and arms back."""
         cid = self.world.cid
-        if snapshot.scenario is not None:
-            scenario = Scenario(snapshot.scenario)
-            self.workspace.prepare(scenario, snapshot.garments, snapshot.seed)
-            garments = self.workspace.garments
-            counts = [len(g.vertices(self.world)) for g in garments]
-            if scenario is not Scenario.SPREAD:
-                _log.warning("the simulated %s scene was laid out afresh from its seed "
-                             "(only spread scenes have their cloth put back)", scenario.value)
-            elif [len(c) for c in snapshot.cloths] != counts:
-                _log.warning("the simulated scene's cloth does not fit its layout; laid out "
-                             "afresh from its seed")
-            else:
-                for garment, verts in zip(garments, snapshot.cloths, strict=True):
-                    p.resetMeshData(garment.body, vertices=verts, physicsClientId=cid)
+        if snapshot.scenario is None:
+            return
+        scenario = Scenario(snapshot.scenario)
+        self.workspace.prepare(scenario, snapshot.garments, snapshot.seed)
+        garments = self.workspace.garments
+        if scenario is not Scenario.SPREAD:
+            # The arms stay home: the set-up's pins or the hanging grasp hold the cloth
+            # where the layout put it, not where the arms were.
+            _log.warning("the simulated %s scene was laid out afresh from its seed (only "
+                         "spread scenes have their cloth put back)", scenario.value)
+            return
+        if snapshot.meshes != [_mesh_digest(g) for g in garments]:
+            _log.warning("the simulated scene's cloth was kept for another mesh; laid out "
+                         "afresh from its seed")
+            return
+        for garment, verts in zip(garments, snapshot.cloths, strict=True):
+            p.resetMeshData(garment.body, vertices=verts, physicsClientId=cid)
         for name, body in self.world.arms.items():
             joints = snapshot.joints.get(name)
             if joints is None or len(joints) != len(PANDA_ARM_JOINTS):
@@ -170,6 +199,10 @@ class SimCell:
         # A cloth that was lifted when the snapshot was taken comes back lying free: let it
         # come to rest before anything looks at it.
         self.world.step(SETTLE_STEPS)
+        for garment in garments:
+            now = garment.vertices(self.world)
+            if not np.isfinite(now).all() or np.abs(now).max() > UNSTABLE_M:
+                raise InvalidInput(f"the restored {garment.category.value} became unstable")
         _log.info("the simulated scene was restored from %s (%s, seed %s)",
                   self.scene_file.path if self.scene_file else "a snapshot",
                   snapshot.scenario or "no garment", snapshot.seed)
@@ -233,3 +266,9 @@ class SimCell:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+def _mesh_digest(garment: SimGarment) -> str:
+    """A short digest of a garment's mesh triangles (which vertices make which triangle)."""
+    triangles = np.ascontiguousarray(garment.mesh.triangles, dtype=np.int64)
+    return hashlib.sha1(triangles.tobytes(), usedforsecurity=False).hexdigest()[:16]

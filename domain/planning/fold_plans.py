@@ -38,10 +38,13 @@ SLEEVE_HEM_MARGIN_M = 0.03
 """A long sleeve folded along the side ends at least this far above the hem (when the
 sleeve-inward turn it takes allows, see :data:`SLEEVE_MIN_LEAN_RAD`)."""
 SLEEVE_MIN_LEAN_RAD = 0.21
-"""The sleeve fold's axis leans out from the side seam by at least this much (12°): along
-the seam it would run down the garment's edge, and nearer than the folded models'
-straightness bound (8°, ``folded_model.STRAIGHT_RAD``) its end on the seam would be
-dropped from the folded model, and the side fold could not be placed by it."""
+"""A long sleeve is turned in over the body only as far as leaves its fold's axis leaning
+out from the side seam by this much (12°): along the seam the axis would run down the
+garment's edge, and nearer than the folded models' straightness bound (8°,
+``folded_model.STRAIGHT_RAD``) its end on the seam is dropped from the folded model (the
+side fold then runs to the next vertex up). A steep sleeve, whose underarm seam leans out
+less than twice this, is not turned in at all, and its axis leans out half as much as the
+seam."""
 
 
 @dataclass(frozen=True)
@@ -298,10 +301,10 @@ def _sleeve_along_side(side: str, label: str) -> Planner:
         reach = (mirrored @ down).max(axis=1) + SLEEVE_AXIS_DROP_M
         fits = np.flatnonzero(reach <= side_length - SLEEVE_HEM_MARGIN_M)
         direction = axes[fits[0] if fits.size else -1]
-        # Just off the seam, into the body: with a steep sleeve and narrow shoulders the
-        # cloth above the armpit is only a few centimetres deep.
-        normal = np.array([-direction[1], direction[0]])
-        inside = seam_point + 0.005 * np.sign(normal @ inward) * normal
+        # Just up the axis from the seam, into the body (the axis leans out below the
+        # armpit, so up it leans in): with a steep sleeve and narrow shoulders the cloth
+        # above the armpit is only a few centimetres deep.
+        inside = seam_point - 0.005 * direction
         return _axis_across(names, poly, inside, direction, wrist, label, (wrist,))
 
     return plan
