@@ -11,10 +11,12 @@ store and the scene file:
 
 - lost: the job is missing, or not ``done`` within ``--finish-timeout`` of the restart;
 - folds: the fold stage counts as many folds as the category's sequence has;
-- a fold repeated (or missed): the garment's silhouette, seen from above in the final scene,
-  against the one the sequence should leave (planned on the true landmarks, folded
-  virtually): an extra fold halves its area, a missing one doubles it. The trial fails when
-  the area is not within ``--area-tolerance`` of the ideal one; the IoU is printed too;
+- a fold repeated: the garment's silhouette, seen from above in the final scene, against
+  the one the sequence should leave (planned on the true landmarks, folded virtually): an
+  extra fold halves its area. The trial fails when the area is more than
+  ``--area-tolerance`` below the ideal one. A larger area (a fold cut off mid-air by the
+  kill falls back half made, and the stage carries on from it) and the IoU are printed:
+  they grade the folding, not the recovery;
 - in doubt: a fold stage cut off by the kill is marked ``in_doubt`` and then re-run.
 
 Ground truth is read only here, to score. The script prints a table and exits 1 if any trial
@@ -52,7 +54,13 @@ from app.settings import Settings
 from domain.garments import GarmentCategory
 from domain.jobs import Scenario, Stage
 from domain.planning.fold_plans import fold_count
-from tests.e2e.serve_harness import HarnessError, ServiceDir, SseEvent, wait_until_dead
+from tests.e2e.serve_harness import (
+    HarnessError,
+    ServeProcess,
+    ServiceDir,
+    SseEvent,
+    wait_until_dead,
+)
 
 console = Console()
 
@@ -143,6 +151,19 @@ def check_scene(svc: ServiceDir, trial: Trial, job_id: str, truth: SimCell) -> N
                         / silhouette_area(ideal, start.triangles))
 
 
+def events_so_far(server: ServeProcess, job_id: str) -> list[SseEvent]:
+    """The job's events until its stream falls quiet for a few seconds: a failed job's
+    stream does not end (it may be retried)."""
+    out: list[SseEvent] = []
+    with contextlib.suppress(HarnessError, httpx.HTTPError), \
+            server.event_stream(job_id, read_timeout=3.0) as stream:
+        for ev in stream:
+            out.append(ev)
+            if ev.event == "end":
+                break
+    return out
+
+
 def run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell) -> None:
     with tempfile.TemporaryDirectory(prefix=f"foldcell-soak-spread-{trial.index}-") as tmp:
         svc = ServiceDir.create(Path(tmp), steps=1, step_s=0.0, test_stages=False)
@@ -163,9 +184,12 @@ def run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell) -> None:
                 job = server.wait_for_status(job_id, "done", args.finish_timeout)
                 events = server.all_events(job_id)
             except (HarnessError, httpx.HTTPError) as exc:
-                trial.problems.append(str(exc).splitlines()[0][:300])
                 with contextlib.suppress(HarnessError, httpx.HTTPError):
                     job = server.job(job_id)
+                failure = job.get("failure") or {}
+                trial.problems.append(f"{failure.get('code')}: {failure.get('message')}"
+                                      if failure else str(exc).splitlines()[0][:300])
+                events = events_so_far(server, job_id)
         trial.status = str(job.get("status", "lost"))
         fold = next((r for r in job.get("stages", []) if r["stage"] == "fold"), None)
         if fold is not None:
@@ -187,10 +211,9 @@ def run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell) -> None:
         except (OSError, KeyError, ValueError) as exc:
             trial.problems.append(f"could not score the final scene: {exc}")
             return
-        if trial.area_ratio is not None and abs(trial.area_ratio - 1.0) > args.area_tolerance:
-            what = "a fold made twice" if trial.area_ratio < 1.0 else "a fold missing"
-            trial.problems.append(f"{what}? the silhouette is {trial.area_ratio:.2f} of the "
-                                  "ideal one")
+        if trial.area_ratio is not None and trial.area_ratio < 1.0 - args.area_tolerance:
+            trial.problems.append(f"a fold made twice? the silhouette is "
+                                  f"{trial.area_ratio:.2f} of the ideal one")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--finish-timeout", type=float, default=600.0,
                         help="seconds the job may take to finish after the restart (600)")
     parser.add_argument("--area-tolerance", type=float, default=0.3,
-                        help="how far the final silhouette's area may be from the ideal "
-                             "one's, as a share of it (0.3)")
+                        help="how far the final silhouette's area may fall below the "
+                             "ideal one's, as a share of it (0.3)")
     args = parser.parse_args(argv)
     categories = [GarmentCategory(c.strip()) for c in args.categories.split(",") if c.strip()]
     if args.trials < 1 or args.fold_s <= 0 or not categories:
@@ -231,13 +254,14 @@ def main(argv: list[str] | None = None) -> int:
     ious = [t.iou for t in trials if t.iou is not None]
     table = Table(title=f"crash soak on spread jobs · seed {args.seed} · "
                         f"kill within {args.fold_s:g} s of the fold stage")
-    for col in ("trials", "passed", "not done", "folds repeated or missed",
-                "in-doubt re-runs", "mean IoU"):
+    for col in ("trials", "passed", "not done", "folds repeated", "in-doubt re-runs",
+                "mean area / ideal", "mean IoU"):
         table.add_column(col, justify="right")
+    ratios = [t.area_ratio for t in trials if t.area_ratio is not None]
     table.add_row(str(len(trials)), str(passed), str(lost),
-                  str(sum(any("fold made twice" in p or "fold missing" in p
-                              for p in t.problems) for t in trials)),
-                  f"{rerun}/{doubt}", f"{np.mean(ious):.2f}" if ious else "-")
+                  str(sum(any("fold made twice" in p for p in t.problems) for t in trials)),
+                  f"{rerun}/{doubt}", f"{np.mean(ratios):.2f}" if ratios else "-",
+                  f"{np.mean(ious):.2f}" if ious else "-")
     console.print(table)
     console.print(f"{passed}/{len(trials)} trials passed", highlight=False)
     return 0 if passed == len(trials) else 1

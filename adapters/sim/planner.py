@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -26,6 +27,13 @@ IK_POSITION_TOL_M = 0.002
 IK_ORIENTATION_TOL_RAD = 0.02
 MAX_JOINT_STEP_RAD = 0.35  # between neighbouring Cartesian waypoints: more is a flip
 CARTESIAN_STEP_M = 0.01
+ARM_CLEARANCE_M = 0.03
+"""How far apart a planned state keeps the two arms: the arms follow their paths with some
+tracking error, and OMPL checks the motion between states at a resolution; at 1 cm, arms
+planned one after the other to rest still touched (measured, a shirt's and a pair of
+shorts' side-by-side folds)."""
+START_REGION_RAD = 0.15
+"""Within this of the start (every joint), a planned state need not keep the clearance."""
 # Links checked against the table: the base and the first link stand on the table's edge,
 # and the hand and fingers may brush the table top when they grasp cloth lying on it.
 _TABLE_CHECKED_LINKS = tuple(range(2, 8))
@@ -107,7 +115,9 @@ class SimPlanner(Planner):
                 break
         if goal_q is None:
             raise PlanningFailed(f"no collision-free IK solution for {arm} at {goal.position}")
-        if not self._valid(arm, start):
+        # Where the arm is, it need only not touch: a path away from there is planned
+        # with the clearance (a state nearer than that is where two arms stood to fold).
+        if not self._valid(arm, start, clearance_m=0.0):
             raise PlanningFailed(f"the {arm} arm starts in collision")
         positions = self._rrt_connect(arm, start, goal_q)
         dts = [self._joint_time(positions[i], positions[i + 1])
@@ -166,8 +176,9 @@ class SimPlanner(Planner):
                 return q
         return None
 
-    def _valid(self, arm: str, q: np.ndarray) -> bool:
-        """Whether ``q`` keeps the arm clear of the table and of the other arm."""
+    def _valid(self, arm: str, q: np.ndarray, clearance_m: float = ARM_CLEARANCE_M) -> bool:
+        """Whether ``q`` keeps the arm clear of the table and ``clearance_m`` clear of the
+        other arm."""
         self._set(arm, q)
         cid, body = self.shadow.cid, self.shadow.arms[arm]
         p.performCollisionDetection(physicsClientId=cid)
@@ -176,7 +187,7 @@ class SimPlanner(Planner):
                                   physicsClientId=cid):
                 return False
         for other_name, other in self.shadow.arms.items():
-            if other_name != arm and p.getClosestPoints(body, other, 0.01,
+            if other_name != arm and p.getClosestPoints(body, other, clearance_m,
                                                         physicsClientId=cid):
                 return False
         return True
@@ -187,6 +198,9 @@ class SimPlanner(Planner):
         from ompl import util as ou
 
         ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        # A joint a hair past its limit after a motion (position control under load) is an
+        # invalid start to OMPL ("invalid bounds"), and RRT-Connect gives up at once.
+        start = np.clip(start, self.lower, self.upper)
         space = ob.RealVectorStateSpace(7)
         bounds = ob.RealVectorBounds(7)
         for i in range(7):
@@ -194,8 +208,15 @@ class SimPlanner(Planner):
             bounds.setHigh(i, float(self.upper[i]))
         space.setBounds(bounds)
         si = ob.SpaceInformation(space)
-        si.setStateValidityChecker(
-            lambda s: self._valid(arm, np.array([s[i] for i in range(7)])))
+
+        def valid(state: Any) -> bool:
+            q = np.array([state[i] for i in range(7)])
+            # Near the start, only contact counts: the arm may stand nearer the other than
+            # the clearance (where two arms folded side by side), and must get away.
+            near_start = float(np.max(np.abs(q - start))) < START_REGION_RAD
+            return self._valid(arm, q, 0.0 if near_start else ARM_CLEARANCE_M)
+
+        si.setStateValidityChecker(valid)
         si.setStateValidityCheckingResolution(0.01)
         si.setup()
         a, b = space.allocState(), space.allocState()

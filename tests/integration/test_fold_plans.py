@@ -120,14 +120,20 @@ def test_a_tshirt_folds_its_sides_with_their_sleeves_then_bottom_over_top() -> N
                  + _at(names, poly, f"{side}-sleeve-outer")) / 2
         assert np.allclose(fold.grasps, [corner, wrist])
         names, poly = _fold(names, poly, fold, s)
-    fold = plan_fold("tshirt", 2, names, poly)
+    _check_bottom_over_top(names, poly, plan_fold("tshirt", 2, names, poly), 1)
+
+
+def _check_bottom_over_top(names: list[str], poly: np.ndarray, fold: Fold, side: int) -> None:
+    """Square to the top's length, halfway up, held at the hem's two ends: the ends of the
+    side folds numbered ``side`` and ``side + 1``."""
     _check_ends(names, poly, fold)
-    hem = (_at(names, poly, "fold-1-start") + _at(names, poly, "fold-2-end")) / 2
-    top = (_at(names, poly, "fold-1-end") + _at(names, poly, "fold-2-start")) / 2
+    right, left = f"fold-{side}", f"fold-{side + 1}"
+    hem = (_at(names, poly, f"{right}-start") + _at(names, poly, f"{left}-end")) / 2
+    top = (_at(names, poly, f"{right}-end") + _at(names, poly, f"{left}-start")) / 2
     assert _angle_deg(fold.direction, top - hem) == pytest.approx(90.0, abs=1.0)
     assert _off_axis(fold, (hem + top) / 2) < CM
-    assert np.allclose(fold.grasps, [_at(names, poly, "fold-1-start"),
-                                     _at(names, poly, "fold-2-end")])
+    assert np.allclose(fold.grasps, [_at(names, poly, f"{right}-start"),
+                                     _at(names, poly, f"{left}-end")])
 
 
 @pytest.mark.parametrize("seed", [0, 2, 3, 31])
@@ -172,12 +178,7 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         # Held at the side's two corners: the hem's and the top one the sleeve fold made.
         assert np.allclose(fold.grasps, [corner, _at(names, poly, top)])
         names, poly = _fold(names, poly, fold, s)
-    fold = plan_fold("shirt", 4, names, poly)
-    _check_ends(names, poly, fold)
-    hem = (_at(names, poly, "fold-3-start") + _at(names, poly, "fold-4-end")) / 2
-    top = (_at(names, poly, "fold-3-end") + _at(names, poly, "fold-4-start")) / 2
-    assert _angle_deg(fold.direction, top - hem) == pytest.approx(90.0, abs=1.0)
-    assert _off_axis(fold, (hem + top) / 2) < CM
+    _check_bottom_over_top(names, poly, plan_fold("shirt", 4, names, poly), 3)
 
 
 def cv2_contour(poly: np.ndarray) -> np.ndarray:

@@ -6,13 +6,14 @@ import threading
 from collections.abc import Iterator
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from adapters.sim.arm import SimArm
 from adapters.sim.arm_group import execute_together
 from adapters.sim.config import SimConfig
 from adapters.sim.planner import SimPlanner
-from adapters.sim.world import GRIPPER_DOWN, SimWorld
+from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
 from domain.errors import IkFailed, PlanningFailed
 from domain.geometry import Pose
 
@@ -111,3 +112,15 @@ def test_a_stop_of_one_arm_halts_both_arms_moving_in_lock_step(cell):
     world.step(48)
     for n, a in arms.items():
         assert np.max(np.abs(np.array(a.state().joint_positions) - before[n])) < 0.01
+
+
+def test_an_arm_a_hair_past_a_joint_limit_still_plans_away(cell):
+    world, planner = cell
+    body = world.arms["right"]
+    # Joint 4 (index 3) a milliradian past its upper limit, as position control under load
+    # can leave it: OMPL would call that start out of bounds and give up.
+    upper = planner.upper[3]
+    p.resetJointState(body, PANDA_ARM_JOINTS[3], upper + 1e-3, physicsClientId=world.cid)
+    plan = planner.plan("right", Pose((0.2, 0.05, 0.15), DOWN))
+    assert plan.positions.shape[1] == 7
+    assert np.all(plan.positions[:, 3] <= upper + 1e-9)
