@@ -6,7 +6,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import tomli_w
 import typer
@@ -17,6 +17,9 @@ from rich.text import Text
 from app.client import ClientError, FoldcellClient
 from app.perception_cli import background_cli, eval_cli, models_cli, perceive_cli
 from app.settings import ConfigError, Settings, load_settings, masked
+
+if TYPE_CHECKING:
+    from app.job_eval import EvalReport
 
 EXIT_CONFIG = 2
 # soft_wrap: a token or a path printed into a log file must stay on one line.
@@ -348,16 +351,28 @@ def eval_jobs(
         help="Keep the jobs' artifacts (overlay images) in this folder.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")]
     = False,
+    log: Annotated[Path | None, typer.Option(
+        help="Append each job's score to this file (JSON lines) as it finishes.")] = None,
+    from_log: Annotated[Path | None, typer.Option(
+        help="Run nothing: print the tables of the jobs recorded in this log.")] = None,
     config: ConfigOpt = None,
 ) -> None:
     """Whole jobs on the simulated cell, in-process, scored from its ground truth (the
     analogue of thesis Table 4.2)."""
     from rich.progress import Progress
 
-    from app.job_eval import run_jobs, tables
+    from app.job_eval import EvalReport, run_jobs
     from domain.errors import FoldcellError, InvalidInput
     from domain.garments import GarmentCategory
 
+    if from_log is not None:
+        try:
+            report = EvalReport.from_log(from_log)
+        except FoldcellError as exc:
+            _error(exc.code, exc.message)
+            raise typer.Exit(2) from None
+        _print_report(report, as_json)
+        return
     settings = _settings(config)
     try:
         names = ([c.strip() for c in categories.split(",") if c.strip()] if categories
@@ -370,11 +385,17 @@ def eval_jobs(
         with Progress(console=err_console, transient=True) as bar:
             task = bar.add_task("jobs", total=count)
             report = run_jobs(settings, scenario=_scenario(scenario), count=count, seed=seed,
-                              categories=chosen, artifacts_dir=artifacts,
+                              categories=chosen, artifacts_dir=artifacts, log=log,
                               on_job=lambda _job: bar.advance(task))
     except FoldcellError as exc:
         _error(exc.code, exc.message)
         raise typer.Exit(1) from None
+    _print_report(report, as_json)
+
+
+def _print_report(report: EvalReport, as_json: bool) -> None:
+    from app.job_eval import tables
+
     if as_json:
         print(json.dumps(report.to_json()))
         return

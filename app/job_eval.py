@@ -11,6 +11,7 @@ and its landmarks with where those folds should have put them.
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from collections import Counter
@@ -99,6 +100,26 @@ class JobScore:
     def success(self) -> bool:
         return self.status == "done" and self.iou is not None and self.iou >= SUCCESS_IOU
 
+    def to_json(self) -> dict[str, Any]:
+        return {"index": self.index, "seed": self.seed, "category": self.category,
+                "status": self.status, "code": self.code, "cause": self.cause,
+                "iou": None if self.iou is None else round(self.iou, 3),
+                "landmark_error_m": (None if self.landmark_error_m is None
+                                     else round(self.landmark_error_m, 4)),
+                "folds": self.folds, "wall_s": round(self.wall_s, 2),
+                "perception_s": round(self.perception_s, 3), "message": self.message,
+                "attempts": self.attempts}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> JobScore:
+        return cls(index=int(data["index"]), seed=int(data["seed"]),
+                   category=str(data["category"]), status=str(data["status"]),
+                   code=data.get("code"), message=str(data.get("message", "")),
+                   wall_s=float(data["wall_s"]), perception_s=float(data["perception_s"]),
+                   folds=int(data["folds"]), iou=data.get("iou"),
+                   landmark_error_m=data.get("landmark_error_m"), cause=data.get("cause"),
+                   attempts=list(data.get("attempts", [])))
+
 
 @dataclass
 class EvalReport:
@@ -127,15 +148,28 @@ class EvalReport:
             "mean_wall_s": round(float(np.mean(wall)), 2) if wall else None,
             "perception_share": (round(float(np.sum(perception) / np.sum(wall)), 4)
                                  if wall and np.sum(wall) > 0 else None),
-            "jobs": [{"index": j.index, "seed": j.seed, "category": j.category,
-                      "status": j.status, "code": j.code, "cause": j.cause,
-                      "iou": None if j.iou is None else round(j.iou, 3),
-                      "landmark_error_m": (None if j.landmark_error_m is None
-                                           else round(j.landmark_error_m, 4)),
-                      "folds": j.folds, "wall_s": round(j.wall_s, 2),
-                      "perception_s": round(j.perception_s, 3), "message": j.message}
-                     for j in self.jobs],
+            "jobs": [j.to_json() for j in self.jobs],
         }
+
+    @classmethod
+    def from_log(cls, path: Path) -> EvalReport:
+        """The jobs recorded in a log written by ``run_jobs(log=...)`` (a run cut off keeps
+        the jobs it finished). Raises ``InvalidInput`` for a file that is not such a log."""
+        report = cls()
+        try:
+            lines = path.read_text("utf-8").splitlines()
+        except OSError as exc:
+            raise InvalidInput(f"cannot read the job log {path}: {exc}") from exc
+        for n, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            try:
+                report.jobs.append(JobScore.from_json(json.loads(line)))
+            except (ValueError, KeyError, TypeError) as exc:
+                raise InvalidInput(f"line {n} of {path} is not a job record: {exc}") from exc
+        if not report.jobs:
+            raise InvalidInput(f"no job is recorded in {path}")
+        return report
 
 
 # -- the in-process service ---------------------------------------------------------------
@@ -246,9 +280,10 @@ def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
 def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
              categories: Sequence[GarmentCategory],
              on_job: Callable[[JobScore], None] = lambda s: None,
-             artifacts_dir: Path | None = None) -> EvalReport:
+             artifacts_dir: Path | None = None, log: Path | None = None) -> EvalReport:
     """Run ``count`` jobs, job i on category ``categories[i % len]`` with seed ``seed + i``;
-    the stages' artifacts are kept in ``artifacts_dir`` when given."""
+    the stages' artifacts are kept in ``artifacts_dir`` when given, and each job's score is
+    appended to ``log`` (a JSON line) as it finishes."""
     if count < 1:
         raise InvalidInput("evaluate at least one job")
     if not categories:
@@ -303,6 +338,9 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                     result.cause = "slip" if slipped else CAUSES.get(result.code or "",
                                                                      result.code or "unknown")
                 report.jobs.append(result)
+                if log is not None:
+                    with log.open("a", encoding="utf-8") as f:
+                        f.write(json.dumps(result.to_json()) + "\n")
                 on_job(result)
                 workspace.start = None
         finally:
