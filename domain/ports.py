@@ -96,6 +96,13 @@ class Planner(Protocol):
         before anything moves."""
         ...
 
+    def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
+        """Check that arms moving together along ``trajectories`` (each stretched over the
+        longest one's duration, as ``ArmGroup.execute_together`` runs them) keep clear of
+        each other; raises ``PlanningFailed`` where they would meet. Each arm's own path is
+        planned around the others where they stand, not where they go."""
+        ...
+
 
 class Workspace(Protocol):
     """The scene itself: the simulator spawns garments, a real cell asks the operator."""

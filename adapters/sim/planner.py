@@ -9,7 +9,7 @@ OMPL 2's Python API.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,8 @@ ARM_CLEARANCE_M = 0.03
 tracking error, and OMPL checks the motion between states at a resolution; at 1 cm, arms
 planned one after the other to rest still touched (measured, a shirt's and a pair of
 shorts' side-by-side folds)."""
+TOGETHER_STEP = 0.01
+"""Arms moving together are checked at every 1 % of their common duration."""
 START_REGION_RAD = 0.15
 """Within this of the start (every joint), a planned state need not keep the clearance."""
 # Links checked against the table: the base and the first link stand on the table's edge,
@@ -123,6 +125,31 @@ class SimPlanner(Planner):
         dts = [self._joint_time(positions[i], positions[i + 1])
                for i in range(len(positions) - 1)]
         return self._trajectory(arm, positions, dts)
+
+    def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
+        """Sample the arms moving together (each trajectory over the same normalised time,
+        as ``execute_together`` stretches them) every :data:`TOGETHER_STEP` and raise
+        ``PlanningFailed`` at the first sample where two arms come nearer than
+        :data:`ARM_CLEARANCE_M`."""
+        if len(trajectories) < 2:
+            return
+        self._sync()
+        cid = self.shadow.cid
+        norm = {n: (t.times - t.times[0]) / max(float(t.times[-1] - t.times[0]), 1e-9)
+                for n, t in trajectories.items()}
+        names = list(trajectories)
+        for s in np.linspace(0.0, 1.0, round(1.0 / TOGETHER_STEP) + 1):
+            for name in names:
+                traj = trajectories[name]
+                self._set(name, np.array([np.interp(s, norm[name], traj.positions[:, j])
+                                          for j in range(traj.positions.shape[1])]))
+            for a, b in itertools.combinations(names, 2):
+                if p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b],
+                                      ARM_CLEARANCE_M, physicsClientId=cid):
+                    self._sync()
+                    raise PlanningFailed(f"the {a} and {b} arms would meet {s:.0%} of the "
+                                         "way along their paths together")
+        self._sync()
 
     # -- internals --------------------------------------------------------------------------
 

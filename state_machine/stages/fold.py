@@ -265,6 +265,11 @@ class FoldStage:
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap)
                     try:
                         plans = {p.arm: self._plan_part(ctx, p) for p in parts}
+                        # Each arm's part is planned around the other where it stands; the
+                        # g-fold and the retreat are run together, so checked together.
+                        planner = ctx.cell.require_planner()
+                        for step in ("fold", "retreat"):
+                            planner.check_together({a: s[step] for a, s in plans.items()})
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue

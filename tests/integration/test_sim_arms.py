@@ -124,3 +124,16 @@ def test_an_arm_a_hair_past_a_joint_limit_still_plans_away(cell):
     plan = planner.plan("right", Pose((0.2, 0.05, 0.15), DOWN))
     assert plan.positions.shape[1] == 7
     assert np.all(plan.positions[:, 3] <= upper + 1e-9)
+
+
+def test_two_arms_whose_paths_cross_are_refused_before_they_move(cell):
+    _world, planner = cell
+    # Each arm's path, planned alone, is fine: both go to the same point over the table
+    # (one after the other they could); together they would meet there.
+    meet = {n: planner.plan(n, Pose((0.0, 0.2, 0.2), DOWN)) for n in ("left", "right")}
+    with pytest.raises(PlanningFailed, match="left and right arms would meet"):
+        planner.check_together(meet)
+    apart = {"left": planner.plan("left", Pose((-0.3, 0.1, 0.25), DOWN)),
+             "right": planner.plan("right", Pose((0.3, 0.1, 0.25), DOWN))}
+    planner.check_together(apart)
+    planner.check_together({"left": meet["left"]})  # one arm alone meets nobody

@@ -111,6 +111,9 @@ class TableWorld(Camera, Planner, ArmGroup):
             raise IkFailed(f"no IK solution for {arm} (scripted)")
         return self._trajectory(arm, waypoints)
 
+    def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
+        pass  # the table world's arms are points: they never meet
+
     # -- ArmGroup and the physics of folding -----------------------------------------------
 
     def execute_together(self, trajectories: Mapping[str, Trajectory]) -> dict[str, Execution]:
