@@ -32,6 +32,9 @@ ARM_CLEARANCE_M = 0.03
 tracking error, and OMPL checks the motion between states at a resolution; at 1 cm, arms
 planned one after the other to rest still touched (measured, a shirt's and a pair of
 shorts' side-by-side folds)."""
+VALIDITY_RESOLUTION = 0.004
+"""OMPL's motion-checking resolution, a share of the joint space's extent (about 5 cm at the
+hand)."""
 TOGETHER_STEP = 0.01
 """Arms moving together are checked at every 1 % of their common duration."""
 START_REGION_RAD = 0.15
@@ -244,7 +247,10 @@ class SimPlanner(Planner):
             return self._valid(arm, q, 0.0 if near_start else ARM_CLEARANCE_M)
 
         si.setStateValidityChecker(valid)
-        si.setStateValidityCheckingResolution(0.01)
+        # A share of the space's extent (about 13 rad across the Panda's 7 joints): 1 %
+        # stepped 0.13 rad between checks, some 10 cm at the hand, and paths to rest that
+        # passed the checks still brushed the other arm.
+        si.setStateValidityCheckingResolution(VALIDITY_RESOLUTION)
         si.setup()
         a, b = space.allocState(), space.allocState()
         for i in range(7):
