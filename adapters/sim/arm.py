@@ -37,6 +37,8 @@ FINGER_OPEN_M = 0.04
 FINGER_FORCE_N = 40.0
 GRIPPER_STEPS = 60  # a quarter of a second at 1/240 s
 SETTLE_STEPS = 24
+TOUCH_DISTANCE_M = 0.001
+"""A contact point counts as a touch at this separation or less (negative: penetration)."""
 PINCH_DEPTH_M = 0.03  # the fingertips reach this far below the tool centre
 # The fingers, 8 cm apart open, close on a patch of about 2 x 8 cm: cloth up to 2.5 cm from
 # the tool's axis ends up between them (two layers folded 1–2 cm apart, measured, both).
@@ -146,7 +148,9 @@ class SimArm(Arm):
         cloths = set(self.world.cloths)
         for c in p.getContactPoints(bodyA=body, physicsClientId=cid):
             other = c[2]
-            if other in cloths:
+            # Bullet keeps contact points a little before bodies meet (positive distance);
+            # only those that touch count (near misses read as touches failed folds).
+            if other in cloths or c[8] > TOUCH_DISTANCE_M:
                 continue
             if other == body:
                 names.add("self")

@@ -137,3 +137,12 @@ def test_two_arms_whose_paths_cross_are_refused_before_they_move(cell):
              "right": planner.plan("right", Pose((0.3, 0.1, 0.25), DOWN))}
     planner.check_together(apart)
     planner.check_together({"left": meet["left"]})  # one arm alone meets nobody
+
+
+def test_an_arm_pressed_into_the_table_reports_the_touch(cell):
+    world, planner = cell
+    arm = SimArm(world, "right")
+    assert arm.execute(planner.plan("right", Pose((0.2, 0.05, 0.10), DOWN))).completed
+    into = planner.cartesian("right", [Pose((0.2, 0.05, -0.03), DOWN)])
+    result = arm.execute(into)
+    assert "table" in result.collisions
