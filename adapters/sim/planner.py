@@ -37,6 +37,11 @@ VALIDITY_RESOLUTION = 0.004
 hand)."""
 TOGETHER_STEP = 0.01
 """Arms moving together are checked at every 1 % of their common duration."""
+TOGETHER_CLEARANCE_M = 0.01
+"""How far apart arms moving together must keep. Less than :data:`ARM_CLEARANCE_M`: they
+start where each was brought, one after the other, to grasp one garment, which may be
+nearer than that (at 3 cm, a shirt's last fold, held at its hem's ends 30 cm apart, was
+refused at its very start, three times)."""
 START_REGION_RAD = 0.15
 """Within this of the start (every joint), a planned state need not keep the clearance."""
 # Links checked against the table: the base and the first link stand on the table's edge,
@@ -133,7 +138,7 @@ class SimPlanner(Planner):
         """Sample the arms moving together (each trajectory over the same normalised time,
         as ``execute_together`` stretches them) every :data:`TOGETHER_STEP` and raise
         ``PlanningFailed`` at the first sample where two arms come nearer than
-        :data:`ARM_CLEARANCE_M`."""
+        :data:`TOGETHER_CLEARANCE_M`."""
         if len(trajectories) < 2:
             return
         self._sync()
@@ -148,7 +153,7 @@ class SimPlanner(Planner):
                                           for j in range(traj.positions.shape[1])]))
             for a, b in itertools.combinations(names, 2):
                 if p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b],
-                                      ARM_CLEARANCE_M, physicsClientId=cid):
+                                      TOGETHER_CLEARANCE_M, physicsClientId=cid):
                     self._sync()
                     raise PlanningFailed(f"the {a} and {b} arms would meet {s:.0%} of the "
                                          "way along their paths together")
