@@ -254,6 +254,7 @@ class FoldStage:
         motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
         several approach directions per grasp point); the last planning error if none."""
         frame = view.frame
+        planner = ctx.cell.require_planner()
         t0 = time.perf_counter()
         error: FoldcellError | None = None
         try:
@@ -264,16 +265,15 @@ class FoldStage:
                 for swap in (False, True):
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap)
                     try:
-                        plans = {p.arm: self._plan_part(ctx, p) for p in parts}
+                        motion = _Motion(parts, {p.arm: self._plan_part(ctx, p) for p in parts})
                         # Each arm's part is planned around the other where it stands; the
                         # g-fold and the retreat are run together, so checked together.
-                        planner = ctx.cell.require_planner()
                         for step in ("fold", "retreat"):
-                            planner.check_together({a: s[step] for a, s in plans.items()})
+                            planner.check_together(motion.step(step))
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue
-                    return fold, {**pending, "option": option}, _Motion(parts, plans)
+                    return fold, {**pending, "option": option}, motion
         finally:
             timer.planning_s += time.perf_counter() - t0
         assert error is not None
