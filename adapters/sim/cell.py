@@ -13,7 +13,7 @@ from types import TracebackType
 import numpy as np
 import pybullet as p
 
-from adapters.sim.arm import SimArm
+from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.arm_group import SimArmGroup
 from adapters.sim.camera import (
     XTION_640,
@@ -182,20 +182,10 @@ class SimCell:
             return
         for garment, verts in zip(garments, snapshot.cloths, strict=True):
             p.resetMeshData(garment.body, vertices=verts, physicsClientId=cid)
-        for name, body in self.world.arms.items():
+        for name in self.world.arms:
             joints = snapshot.joints.get(name)
-            if joints is None or len(joints) != len(PANDA_ARM_JOINTS):
-                continue
-            for j, q in zip(PANDA_ARM_JOINTS, joints, strict=True):
-                p.resetJointState(body, j, q, physicsClientId=cid)
-            for j in PANDA_FINGER_JOINTS:
-                p.resetJointState(body, j, snapshot.fingers.get(name, 0.04),
-                                  physicsClientId=cid)
-            p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
-                                        targetPositions=joints, physicsClientId=cid)
-            p.setJointMotorControlArray(body, PANDA_FINGER_JOINTS, p.POSITION_CONTROL,
-                                        targetPositions=[snapshot.fingers.get(name, 0.04)] * 2,
-                                        physicsClientId=cid)
+            if joints is not None and len(joints) == len(PANDA_ARM_JOINTS):
+                self.world.place_arm(name, joints, snapshot.fingers.get(name, FINGER_OPEN_M))
         # A cloth that was lifted when the snapshot was taken comes back lying free: let it
         # come to rest before anything looks at it.
         self.world.step(SETTLE_STEPS)

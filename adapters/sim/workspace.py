@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from adapters.sim.arm import SimArm
+from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.config import DEFAULT_MESH_VERTICES
 from adapters.sim.garment import SimGarment, outline_of, spawn_garment
 from adapters.sim.mesh_assets import load_tshirt
@@ -94,14 +94,8 @@ class SimWorkspace(Workspace):
         self.grasped = None
         self.hung_by_lowest = False
         self.layout = None
-        cid = self.world.cid
-        for body in self.world.arms.values():
-            for j, q in zip(PANDA_ARM_JOINTS, PANDA_HOME, strict=True):
-                p.resetJointState(body, j, q, physicsClientId=cid)
-            for j in PANDA_FINGER_JOINTS:
-                p.resetJointState(body, j, 0.04, physicsClientId=cid)
-            p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
-                                        targetPositions=list(PANDA_HOME), physicsClientId=cid)
+        for name in self.world.arms:
+            self.world.place_arm(name, PANDA_HOME, FINGER_OPEN_M)
 
     def prepare(self, scenario: Scenario, garments: Sequence[str], seed: int | None) -> None:
         """Lay out ``scenario`` with ``garments`` (categories; random when empty)."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 
@@ -230,6 +230,21 @@ class SimWorld:
                 p.setCollisionFilterPair(arm, body, link, -1, 0, physicsClientId=cid)
         self.cloths.append(body)
         return int(body)
+
+    def place_arm(self, name: str, joints: Sequence[float], finger_m: float) -> None:
+        """Put an arm's joints and fingers where given at once (no motion), and hold them
+        there."""
+        cid, body = self.cid, self.arms[name]
+        for j, q in zip(PANDA_ARM_JOINTS, joints, strict=True):
+            p.resetJointState(body, j, float(q), physicsClientId=cid)
+        for j in PANDA_FINGER_JOINTS:
+            p.resetJointState(body, j, finger_m, physicsClientId=cid)
+        p.setJointMotorControlArray(body, PANDA_ARM_JOINTS, p.POSITION_CONTROL,
+                                    targetPositions=[float(q) for q in joints],
+                                    physicsClientId=cid)
+        p.setJointMotorControlArray(body, PANDA_FINGER_JOINTS, p.POSITION_CONTROL,
+                                    targetPositions=[finger_m] * len(PANDA_FINGER_JOINTS),
+                                    physicsClientId=cid)
 
     def remove_cloths(self) -> None:
         """Remove every garment from the scene."""
