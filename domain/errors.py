@@ -87,6 +87,11 @@ class PerceptionFailed(FoldcellError):
     code = "perception_failed"
 
 
+class NoAllowedMapping(PerceptionFailed):
+    """A restricted matching found no mapping that puts every model vertex on a contour
+    point allowed to it (thesis §4.5): the garment is not where it was expected."""
+
+
 class MotionStopped(FoldcellError):
     """A motion was cut short by ``Arm.stop()`` (cancel or e-stop)."""
 

@@ -7,10 +7,15 @@ edge, every vertex getting exactly one point, in clockwise order. It is represen
 Both algorithms try every cyclic shift of the contour (eq. 3.21) and, for the global one,
 every point r mapped to v_M; their dynamic programs are vectorised over those choices, so
 that Python loops run over the model's vertices only.
+
+A *restricted* matching (thesis §4.5) lets each vertex take only the contour points allowed
+to it, such as those near where the vertex is expected: the other points get an infinite
+vertex cost, so the same programs find the best mapping among the allowed ones.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cache
 from typing import Literal
@@ -18,12 +23,14 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from domain.errors import InvalidInput
+from domain.errors import InvalidInput, NoAllowedMapping
 from domain.perception.polygon_model import PolygonalModel, oriented_angle
 
 Points = npt.NDArray[np.float64]
 """(N, 2) simplified contour points, pixels, clockwise as viewed."""
 Method = Literal["global", "local"]
+Allowed = npt.NDArray[np.bool_]
+"""(N, M): whether contour point p_i may be mapped to model vertex v_m."""
 
 LAMBDA_V = 1.0  # thesis §3.4
 LAMBDA_E = 1.0 / 3.0
@@ -92,14 +99,36 @@ def costs(points: Points, model: PolygonalModel) -> Costs:
     return Costs(vertex, edge, segment, span)
 
 
-def match(points: Points, model: PolygonalModel, method: Method = "global") -> Match:
-    """The optimal mapping of ``points`` to ``model`` by ``method`` (Alg. 2 or Alg. 1)."""
+def restricted(c: Costs, allowed: Allowed) -> Costs:
+    """``c`` with vertex v_m allowed only on the points where ``allowed`` (N, M) holds: the
+    restricted matching of thesis §4.5 ("map each model vertex only to such contour points
+    that are close to the approximately known location of the corresponding landmark")."""
+    n, m = c.vertex.shape[1], c.vertex.shape[3]
+    if allowed.shape != (n, m):
+        raise InvalidInput(f"an allowed-points mask of shape {allowed.shape}, not {(n, m)}")
+    vertex = np.where(allowed[None, :, None, :], c.vertex, np.inf)
+    return dataclasses.replace(c, vertex=vertex)
+
+
+def match(points: Points, model: PolygonalModel, method: Method = "global",
+          allowed: Allowed | None = None) -> Match:
+    """The optimal mapping of ``points`` to ``model`` by ``method`` (Alg. 2 or Alg. 1);
+    with ``allowed`` (N, M), the restricted matching (:func:`restricted`). Raises
+    ``NoAllowedMapping`` when no mapping keeps every vertex on an allowed point."""
     c = costs(points, model)
+    if allowed is not None:
+        c = restricted(c, np.asarray(allowed, dtype=bool))
     if method == "global":
         return match_global(c)
     if method == "local":
         return match_local(c)
     raise InvalidInput(f"no matching method {method!r}: global or local")
+
+
+def _no_mapping() -> NoAllowedMapping:
+    # Unrestricted, N > M points always admit a mapping (``costs`` refuses fewer).
+    return NoAllowedMapping("no mapping of the model puts every vertex on a contour point "
+                            "allowed to it")
 
 
 # -- local matching (§3.5) ---------------------------------------------------------------
@@ -123,6 +152,8 @@ def match_local(c: Costs) -> Match:
         table[m] = prefix + np.minimum.accumulate(before + v[:, :, m] - prefix, axis=1)
     b = int(np.argmin(table[-1][:, -1]))
     cost = float(table[-1][b, -1])
+    if not np.isfinite(cost):
+        raise _no_mapping()
     # Backtrack on the winning shift: recompute each argmin of the running minimum.
     picks = np.empty(m_count, dtype=np.int64)
     q = n - 1
@@ -221,7 +252,7 @@ def match_global(c: Costs) -> Match:
     bb, which = divmod(flat, last.shape[1])
     cost = float(last[bb, which])
     if not np.isfinite(cost):
-        raise InvalidInput("no valid mapping: the contour has too few points")
+        raise _no_mapping()
     picks = _backtrack_global(c, bb, int(rr[which]), int(ii[which]))
     return Match(cost, (picks + bb) % n)
 

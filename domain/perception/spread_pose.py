@@ -8,14 +8,14 @@ model is fitted and the one of least cost wins.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 from domain.errors import InvalidInput
 from domain.frames import Intrinsics, Transform
 from domain.perception.background import BackgroundModel, Image
 from domain.perception.contour import Contour, Mask, garment_contour
-from domain.perception.matching import Method, match
+from domain.perception.matching import Allowed, Method, match
 from domain.perception.polygon_model import Polygon, PolygonalModel
 from domain.perception.projection import pixels_to_table
 from domain.perception.segmentation import GRABCUT_SCALE, segment
@@ -65,12 +65,15 @@ class SpreadPose:
 
 
 def fit_contour(contour: Contour, model: PolygonalModel, method: Method = "global",
-                simplified: Polygon | None = None) -> ModelFit:
+                simplified: Polygon | None = None,
+                allowed: Callable[[Polygon], Allowed] | None = None) -> ModelFit:
     """Simplify ``contour`` to N = M + 10 points (§3.2) unless ``simplified`` is given, and
-    match ``model`` to it (§3.5–3.6)."""
+    match ``model`` to it (§3.5–3.6). ``allowed`` maps the simplified points (N, 2) px to the
+    (N, M) points each vertex may take: the restricted matching of §4.5, which raises
+    ``NoAllowedMapping`` when there is none."""
     if simplified is None:
         simplified = simplified_contours(contour, [model])[model.size + EXTRA_POINTS]
-    m = match(simplified, model, method)
+    m = match(simplified, model, method, None if allowed is None else allowed(simplified))
     return ModelFit(model.category, method, m.cost, model.names, simplified[m.indices],
                     simplified)
 

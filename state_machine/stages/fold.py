@@ -29,14 +29,21 @@ import dataclasses
 import functools
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from domain.errors import FoldcellError, GraspFailed, IkFailed, PerceptionFailed, PlanningFailed
+from domain.errors import (
+    FoldcellError,
+    GraspFailed,
+    IkFailed,
+    NoAllowedMapping,
+    PerceptionFailed,
+    PlanningFailed,
+)
 from domain.frames import RgbdFrame
 from domain.geometry import Pose
 from domain.jobs import Measurement, Stage
@@ -61,9 +68,10 @@ LAYER_LIFT_M = 0.005
 MAX_COST_PER_VERTEX = 25.0
 """A folded model fitted at a higher mean cost per vertex than this fails the check."""
 MAX_VERTEX_OFFSET_M = 0.10
-"""A vertex where the fold should have put it, with no fitted vertex within this distance,
-fails the check: a fold gone wrong, not a sloppy one (the final IoU grades those; a
-metre-wide towel's good folds land their corners 5–6 cm off)."""
+"""After a fold, each vertex of the folded model is fitted only to contour points within this
+distance of where the fold should have put it (the restricted matching of §4.5); a fold
+that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
+grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
 SAFE_HEIGHT_M = 0.12
 """Before going back to rest, a tool lower than this above the table rises first."""
 
@@ -186,10 +194,18 @@ class FoldStage:
             self._fold(ctx, motion, timer, state)
 
     def _perceive(self, ctx: StageContext, perception: SpreadPerception,
-                  state: dict[str, Any], timer: _Timer, again: _View | None = None) -> _View:
+                  state: dict[str, Any], timer: _Timer, again: _View | None = None,
+                  strict: bool = False) -> _View:
         """Capture and segment (or take ``again``'s frame, mask and contour) and fit the
         model the garment should match now; the first view names the category when the
-        job did not."""
+        job did not.
+
+        Where the model's vertices are known (``state["seen"]``: last fitted, or where the
+        fold just made should have put them) and no fold is pending, each vertex is fitted
+        only near its known place (§4.5's restricted matching), which keeps the names of a
+        nearly symmetric folded model in place. With ``strict`` a garment that admits no such
+        fit raises ``NoAllowedMapping``; otherwise the model is fitted unrestricted.
+        """
         t0 = time.perf_counter()
         if again is None:
             frame = ctx.cell.camera(CAMERA).capture()
@@ -208,9 +224,18 @@ class FoldStage:
             state["category"] = best.category
             ctx.save(state)
         model = self._model(state, perception)
-        fit = fit_contour(contour, model, perception.method)
-        if "model" in state and "seen" in state:
-            fit = relabelled(fit, state["seen"])
+        fit = None
+        if "model" in state and "seen" in state and "pending" not in state:
+            near = _near(state["seen"], model.names, frame)
+            try:
+                fit = fit_contour(contour, model, perception.method, allowed=near)
+            except NoAllowedMapping:
+                if strict:
+                    raise
+        if fit is None:
+            fit = fit_contour(contour, model, perception.method)
+            if "model" in state and "seen" in state:
+                fit = relabelled(fit, state["seen"])
         state["seen"] = {n: [round(float(x), 2), round(float(y), 2)]
                          for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
         timer.perception_s += time.perf_counter() - t0
@@ -318,20 +343,22 @@ class FoldStage:
         # Which of fold_options was made, fold by fold (evaluation replays the sequence).
         state["options"] = [*state.get("options", []), int(pending.get("option", 0))]
         ctx.save(state)
-        # The same frame and mask, fitted now with the folded model (named as expected).
-        view = self._perceive(ctx, perception, state, timer, again=view)
+        # The same frame and mask, fitted now with the folded model, each vertex near where
+        # the fold should have put it.
+        try:
+            view = self._perceive(ctx, perception, state, timer, again=view, strict=True)
+        except NoAllowedMapping:
+            return (f"the folded model has no fit after fold {pending['fold']} with every "
+                    f"vertex within {MAX_VERTEX_OFFSET_M * 100:.0f} cm of where the fold "
+                    "should have put it"), view
         fit = view.fit
         per_vertex = fit.cost / len(fit.names)
         if per_vertex > MAX_COST_PER_VERTEX:
             return (f"the folded model fits at {per_vertex:.1f} per vertex after fold "
                     f"{pending['fold']} (at most {MAX_COST_PER_VERTEX:g})"), view
-        offset, name = _largest_offset(fit, pending["expected"], view.frame)
+        offset, _ = _largest_offset(fit, pending["expected"], view.frame)
         state["last_offset_m"] = round(offset, 4)
         ctx.save(state)
-        if offset > MAX_VERTEX_OFFSET_M:
-            return (f"no vertex lies within {offset * 100:.1f} cm of where fold "
-                    f"{pending['fold']} should have put {name} (at most "
-                    f"{MAX_VERTEX_OFFSET_M * 100:.0f} cm)"), view
         return None, view
 
     # -- motion -------------------------------------------------------------------------------
@@ -481,6 +508,25 @@ def _expected_vertices(names: Sequence[str], fit: ModelFit, start_px: npt.ArrayL
         elif n.endswith("-end"):
             out[n] = np.asarray(end_px, dtype=np.float64)
     return out
+
+
+def _near(expected: Mapping[str, Sequence[float]], names: Sequence[str], frame: RgbdFrame
+          ) -> Callable[[npt.NDArray[np.float64]], npt.NDArray[np.bool_]]:
+    """For the restricted matching: which simplified contour points (N, 2) px lie within
+    :data:`MAX_VERTEX_OFFSET_M` on the table of where each of the model's vertices ``names``
+    is expected (px); a vertex with no expected place may take any point."""
+    known = [n in expected for n in names]
+    want = pixels_to_table([expected[n] for n in names if n in expected] or np.zeros((0, 2)),
+                           frame.intrinsics, frame.camera_to_world)
+
+    def allowed(points: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        seen = pixels_to_table(points, frame.intrinsics, frame.camera_to_world)
+        out = np.ones((len(points), len(names)), dtype=bool)
+        out[:, known] = np.linalg.norm(seen[:, None, :2] - want[None, :, :2],
+                                       axis=2) <= MAX_VERTEX_OFFSET_M
+        return out
+
+    return allowed
 
 
 def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],

@@ -69,6 +69,7 @@ class TableWorld(Camera, Planner, ArmGroup):
         self.ik_fails_at: set[int] = set()  # the cartesian calls (numbered) that fail
         self.cartesian_calls = 0
         self.plans_fail_after: int | None = None  # folds made, after which nothing plans
+        self.slide_m = (0.0, 0.0)  # how far the whole cloth slides (x, y) in each fold
         self._carried: dict[str, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
 
     # -- Camera ---------------------------------------------------------------------------------
@@ -147,7 +148,9 @@ class TableWorld(Camera, Planner, ArmGroup):
         affine = np.hstack([reflect, (a - reflect @ a)[:, None]])
         mirrored = cv2.warpAffine(moving.astype(np.uint8), affine, (w, h),
                                   flags=cv2.INTER_NEAREST)
-        self.silhouette = ((self.silhouette > 0) & ~moving | (mirrored > 0)).astype(np.uint8)
+        folded = ((self.silhouette > 0) & ~moving | (mirrored > 0)).astype(np.uint8)
+        shift = np.float64([[1, 0, self.slide_m[0] * 1000], [0, 1, self.slide_m[1] * 1000]])
+        self.silhouette = cv2.warpAffine(folded, shift, (w, h), flags=cv2.INTER_NEAREST)
         self.folds_made += 1
 
 

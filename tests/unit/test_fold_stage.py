@@ -119,6 +119,27 @@ def test_a_fold_that_did_not_take_is_planned_again_from_what_is_seen(perception)
     assert run.world.folds_made == 2
 
 
+@pytest.mark.parametrize(("slide_m", "passes"), [(0.04, True), (0.15, False)])
+def test_a_fold_is_checked_by_fitting_each_vertex_near_where_it_should_be(
+        perception, slide_m: float, passes: bool) -> None:
+    # The whole towel slides along the table as it is folded: 4 cm passes the check (the
+    # final IoU grades it), 15 cm leaves no fit of the folded model with every vertex within
+    # 10 cm of its expected place.
+    run = Run(perception)
+    run.world.slide_m = (slide_m, 0.0)
+    outcome = run.attempt(max_attempts=1)
+    if passes:
+        assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+        assert run.world.folds_made == 2
+        assert 0.02 < run.saved["last_offset_m"] <= 0.10
+    else:
+        assert outcome.kind is OutcomeKind.RETRY
+        assert outcome.code == "fold_check_failed"
+        assert "within 10 cm of where the fold should have put it" in outcome.message
+        assert run.world.folds_made == 1
+        assert run.saved["done"] == 1  # the fold took effect: it is never made again
+
+
 def test_an_empty_grasp_ends_the_attempt_with_the_grippers_open(perception) -> None:
     run = Run(perception, holding=False)
     outcome = run.attempt()

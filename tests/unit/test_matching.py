@@ -7,7 +7,15 @@ import itertools
 import numpy as np
 import pytest
 
-from domain.perception.matching import Costs, costs, match, match_global, match_local
+from domain.errors import NoAllowedMapping
+from domain.perception.matching import (
+    Costs,
+    costs,
+    match,
+    match_global,
+    match_local,
+    restricted,
+)
 from domain.perception.polygon_model import PolygonalModel
 
 
@@ -67,6 +75,46 @@ def test_both_algorithms_find_the_brute_force_optimum(seed: int) -> None:
         assert len(set(idx)) == m
         assert idx in [list(x) for x in _mappings(n, m)]
         assert cost_of(c, idx) == pytest.approx(found.cost, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_restricted_matching_finds_the_best_mapping_among_the_allowed_ones(seed: int
+                                                                             ) -> None:
+    # Thesis §4.5: each vertex may take only some points (here, random ones).
+    rng = np.random.default_rng(100 + seed)
+    m = int(rng.integers(3, 5))
+    n = int(rng.integers(m + 2, 10))
+    c = costs(_random_contour(rng, n), _random_model(rng, m))
+    allowed = rng.random((n, m)) < 0.6
+    ok = [idx for idx in _mappings(n, m) if all(allowed[i, v] for v, i in enumerate(idx))]
+    r = restricted(c, allowed)
+    for cost_of, solve in ((_global_cost, match_global), (_local_cost, match_local)):
+        if not ok:
+            with pytest.raises(NoAllowedMapping):
+                solve(r)
+            continue
+        found = solve(r)
+        assert found.cost == pytest.approx(min(cost_of(c, idx) for idx in ok), abs=1e-9)
+        assert all(allowed[int(i), v] for v, i in enumerate(found.indices))
+
+
+def test_a_restriction_keeps_the_names_of_a_symmetric_shape_in_place() -> None:
+    # A square fits equally well one corner round; allowing "a" only the corner at point 3
+    # (and the others anywhere) names them from there.
+    side = np.linspace(0, 1, 4)[:-1]
+    square = np.concatenate([np.stack([side, 0 * side], 1), np.stack([1 + 0 * side, side], 1),
+                             np.stack([1 - side, 1 + 0 * side], 1),
+                             np.stack([0 * side, 1 - side], 1)]) * 100
+    model = PolygonalModel("square", ("a", "b", "c", "d"), np.full(4, np.pi / 2),
+                           np.full(4, 0.01), np.full(4, 0.25), np.full(4, 0.001))
+    allowed = np.ones((12, 4), dtype=bool)
+    allowed[:, 0] = np.arange(12) == 3
+    for method in ("global", "local"):
+        found = match(square, model, method, allowed)
+        assert [int(i) for i in found.indices] == [3, 6, 9, 0]
+    allowed[:, 0] = False
+    with pytest.raises(NoAllowedMapping):
+        match(square, model, "global", allowed)
 
 
 def test_a_square_is_matched_corner_to_corner() -> None:
