@@ -206,11 +206,24 @@ def _leg_over_leg(names: tuple[str, ...], poly: Polygon) -> Fold:
                         _at(names, poly, "right-leg-outer"), "one leg over the other", grasps)
 
 
-def _bottoms_in_half(label: str) -> Planner:
+def _bottoms_in_half(label: str, *, after: int | None = None) -> Planner:
     """A folded pair of shorts or pants in half along its length: the end farthest from the
-    waist brought up onto it, held at its two corners."""
+    waist brought up onto it, held at its two corners. ``after``: the fold whose crease is
+    now that end (pants folded in half again): the axis is then parallel to that crease,
+    halfway between it and the outline's farthest point from it, and the crease's ends are
+    held. That holds whether or not the halved legs' hem left the waist's corners on the
+    outline (a hem mirrored a little past them drops ``top-left`` from the folded model)."""
 
     def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        if after is not None:
+            ends = (_at(names, poly, f"fold-{after}-start"), _at(names, poly, f"fold-{after}-end"))
+            crease = _mid(*ends)
+            along = ends[1] - ends[0]
+            normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+            reach = (poly - crease) @ normal
+            depth = reach[np.argmax(np.abs(reach))]
+            return _axis_across(names, poly, crease + 0.5 * depth * normal, along, crease,
+                                label, ends)
         waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
         far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]
         end = _mid(poly[far[0]], poly[far[1]])
@@ -331,7 +344,7 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
                             _half_across_longer("in half again")),
     GarmentCategory.SHORTS: (_leg_over_leg, _bottoms_in_half("in half")),
     GarmentCategory.PANTS: (_leg_over_leg, _bottoms_in_half("in half"),
-                            _bottoms_in_half("in half again")),
+                            _bottoms_in_half("in half again", after=2)),
     GarmentCategory.TSHIRT: (_side_with_sleeve("right", "right side with sleeve"),
                              _side_with_sleeve("left", "left side with sleeve"),
                              _bottom_over_top()),

@@ -105,6 +105,22 @@ def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCateg
         names, poly = _fold(names, poly, fold, s)
 
 
+def test_pants_fold_in_half_again_without_their_waist_corner_on_the_outline() -> None:
+    # The halved legs' hem may lie a little past the waist's corner, and the folded model
+    # then has no "top-left": the third fold goes by the second fold's crease instead.
+    names, poly = _pose(GarmentCategory.PANTS, 2)
+    for s in (1, 2):
+        names, poly = _fold(names, poly, plan_fold("pants", s - 1, names, poly), s)
+    full = plan_fold("pants", 2, names, poly)
+    keep = [i for i, n in enumerate(names) if n != "top-left"]
+    fold = plan_fold("pants", 2, [names[i] for i in keep], poly[keep])
+    crease = [_at(names, poly, "fold-2-start"), _at(names, poly, "fold-2-end")]
+    assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, crease))
+    assert sorted(map(tuple, full.grasps)) == sorted(map(tuple, crease))
+    assert _angle_deg(fold.direction, full.direction) < 3.0
+    assert _off_axis(fold, full.start) < 2 * CM
+
+
 def test_a_tshirt_folds_its_sides_with_their_sleeves_then_bottom_over_top() -> None:
     names, poly = _pose(GarmentCategory.TSHIRT, 3)
     bl, br = _at(names, poly, "bottom-left"), _at(names, poly, "bottom-right")
