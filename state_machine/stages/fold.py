@@ -408,15 +408,33 @@ class FoldStage:
         """Each arm back to its rest pose, one after the other: each path is planned around
         the other arm where it stands (planned together, two arms that had folded side by
         side met on their ways back). The arm nearer the robot goes first, out of the way
-        of the one reaching past it."""
+        of the one reaching past it; when its way is blocked (the other arm stands where it
+        would go), the other goes first. Raises the last planning error when no arm left
+        can go."""
         planner = ctx.cell.require_planner()
-        for arm in sorted(arms, key=lambda a: ctx.cell.arm(a).state().tcp.position[1]):
-            if arm not in state["rest"]:
-                continue
-            t0 = time.perf_counter()
-            plan = planner.plan(arm, _pose(state["rest"][arm]))
-            timer.planning_s += time.perf_counter() - t0
-            self._move(ctx, {arm: plan}, timer, "way to rest")
+        left = sorted((a for a in arms if a in state["rest"]),
+                      key=lambda a: ctx.cell.arm(a).state().tcp.position[1])
+        tries = dict.fromkeys(left, 0)
+        while left:
+            error: FoldcellError | None = None
+            for arm in left:
+                if tries[arm] >= 2:
+                    continue
+                tries[arm] += 1
+                t0 = time.perf_counter()
+                try:
+                    plan = planner.plan(arm, _pose(state["rest"][arm]))
+                    timer.planning_s += time.perf_counter() - t0
+                    self._move(ctx, {arm: plan}, timer, "way to rest")
+                except (IkFailed, PlanningFailed) as exc:
+                    timer.planning_s += time.perf_counter() - t0
+                    error = exc
+                    continue
+                left.remove(arm)
+                break
+            else:
+                assert error is not None
+                raise error
 
     def _make_safe(self, ctx: StageContext, state: dict[str, Any], timer: _Timer) -> None:
         """After a failure or a cut-off attempt: let go, rise, and go back to rest, so the
@@ -425,21 +443,26 @@ class FoldStage:
         planner = ctx.cell.require_planner()
         for name in sorted(ctx.cell.arms):
             arm = ctx.cell.arm(name)
-            try:
-                arm.open_gripper()
-                if "rest" not in state:
-                    continue
-                tcp = arm.state().tcp
-                if tcp.position[2] < SAFE_HEIGHT_M:
-                    up = Pose((tcp.position[0], tcp.position[1],
-                               tcp.position[2] + APPROACH_HEIGHT_M), tcp.orientation)
-                    # Straight up is not the only way back: plan to rest anyway.
-                    with contextlib.suppress(IkFailed, PlanningFailed):
-                        self._move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise")
-                self._to_rest(ctx, state, timer, [name])
-            except (IkFailed, PlanningFailed) as exc:
-                raise ArmNotAtRest(f"the {name} arm could not go back to rest: "
-                                   f"{exc.message}") from exc
+            arm.open_gripper()
+            if "rest" not in state:
+                continue
+            tcp = arm.state().tcp
+            if tcp.position[2] < SAFE_HEIGHT_M:
+                up = Pose((tcp.position[0], tcp.position[1],
+                           tcp.position[2] + APPROACH_HEIGHT_M), tcp.orientation)
+                # Straight up is not the only way back: plan to rest anyway.
+                with contextlib.suppress(IkFailed, PlanningFailed):
+                    self._move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise")
+        if "rest" not in state:
+            return
+        try:
+            self._to_rest(ctx, state, timer, sorted(ctx.cell.arms))
+        except (IkFailed, PlanningFailed) as exc:
+            at_rest = [n for n in sorted(ctx.cell.arms) if n in state["rest"] and _near_pose(
+                ctx.cell.arm(n).state().tcp, _pose(state["rest"][n]))]
+            stuck = [n for n in sorted(ctx.cell.arms) if n not in at_rest]
+            who = f"{stuck[0]} arm" if len(stuck) == 1 else "arms"
+            raise ArmNotAtRest(f"the {who} could not go back to rest: {exc.message}") from exc
 
     def _store_view(self, ctx: StageContext, state: dict[str, Any], view: _View,
                     fold: Fold | None, caption: str) -> None:
@@ -547,6 +570,10 @@ def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
     dist = np.linalg.norm(want[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1)
     k = int(np.argmax(dist))
     return float(dist[k]), names[k]
+
+
+def _near_pose(a: Pose, b: Pose, tolerance_m: float = 0.01) -> bool:
+    return float(np.linalg.norm(np.subtract(a.position, b.position))) <= tolerance_m
 
 
 def _pose_list(pose: Pose) -> list[float]:

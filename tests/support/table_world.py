@@ -70,6 +70,8 @@ class TableWorld(Camera, Planner, ArmGroup):
         self.cartesian_calls = 0
         self.plans_fail_after: int | None = None  # folds made, after which nothing plans
         self.slide_m = (0.0, 0.0)  # how far the whole cloth slides (x, y) in each fold
+        self.rest_blocked = 0  # ways to rest refused (the other arm in the way) before any plans
+        self.rest_plans: list[str] = []  # the arms whose ways to rest were planned, in order
         self._carried: dict[str, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
 
     # -- Camera ---------------------------------------------------------------------------------
@@ -103,6 +105,11 @@ class TableWorld(Camera, Planner, ArmGroup):
         refusing = self.plans_fail_after is not None and self.folds_made >= self.plans_fail_after
         if refusing and goal.position[2] < REST_ABOVE_M:  # the way back to rest stays open
             raise PlanningFailed(f"no path for {arm} (scripted)")
+        if goal.position[2] >= REST_ABOVE_M:
+            if self.rest_blocked > 0:
+                self.rest_blocked -= 1
+                raise PlanningFailed(f"no collision-free IK solution for {arm} (scripted)")
+            self.rest_plans.append(arm)
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],

@@ -151,6 +151,23 @@ def test_an_empty_grasp_ends_the_attempt_with_the_grippers_open(perception) -> N
     assert run.world.folds_made == 0
 
 
+def test_an_arm_whose_way_to_rest_is_blocked_waits_for_the_other(perception) -> None:
+    # The first arm's way back is refused (the other stands where it would go): the other
+    # goes first, then the first; the attempt ends as a retry, not with an arm left out.
+    run = Run(perception, holding=False)
+    run.world.rest_blocked = 1
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "grasp_failed"
+    assert sorted(run.world.rest_plans) == ["left", "right"]
+    # Blocked for good, the stage gives up with the arm named rather than retry.
+    run = Run(perception, holding=False)
+    run.world.rest_blocked = 10
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.FAILURE
+    assert "could not go back to rest" in outcome.message
+
+
 def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception) -> None:
     run = Run(perception)
     run.world.ik_fails_at = set(range(1, 10_000))  # every Cartesian path fails
