@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from adapters.sim.world import (
@@ -174,11 +175,11 @@ class SimArm(Arm):
     def close_gripper(self) -> Grasp:
         """Close the fingers and anchor the cloth vertices between them to the hand.
 
-        PyBullet cannot pinch cloth between rigid fingers reliably, so a grasp anchors every
-        cloth vertex within the grasp radius of the fingertip centre (within 0–3 mm) and
-        every one in the column under it that the fingers close on (the layers of a folded
-        garment),
-        or, if there is none, the nearest one within the fingers' reach.
+        PyBullet cannot pinch cloth between rigid fingers reliably, so a grasp anchors the
+        cloth vertices within the grasp radius of the fingertip centre (within 0–3 mm) and
+        in the column under it that the fingers close on (the layers of a folded garment),
+        or, if there is none, the nearest one within the fingers' reach; of each layer, only
+        the vertex nearest the tool's axis (:func:`_one_per_layer`).
         """
         cid, body = self.world.cid, self.body
         hooks, self.world.grasp_hooks = self.world.grasp_hooks, []
@@ -190,6 +191,7 @@ class SimArm(Arm):
                                       physicsClientId=cid)[4])
         radius = self.world.config.gripper_grasp_radius_m
         verts = [(cloth, self.world.cloth_vertices(cloth)) for cloth in self.world.cloths]
+        verts_of = dict(verts)
         dist = [(cloth, np.linalg.norm(v - tcp, axis=1)) for cloth, v in verts]
         # Fingers closing down on cloth lying flat pinch every layer under them: the column
         # under the tool centre, as deep as the fingertips reach below it.
@@ -207,6 +209,8 @@ class SimArm(Arm):
             best = min(nearest, key=lambda c: c[2], default=None)
             if best is not None and best[2] <= reach:
                 caught = [(best[0], np.array([best[1]]))]
+        caught = [(cloth, _one_per_layer(near, verts_of[cloth], self.world.cloth_rest.get(cloth),
+                                         tcp)) for cloth, near in caught]
         self._drive_fingers(0.0)
         for cloth, near in caught:
             for v in near:
@@ -243,3 +247,31 @@ class SimArm(Arm):
             moving=self._moving,
             stamp=datetime.now(UTC),
         )
+
+
+LAYER_SPAN_M = 2.0 * PINCH_RADIUS_M
+"""Two caught vertices further apart than this in the laid-out cloth are of different
+layers (a fold brings together vertices twice their distance from its crease apart)."""
+
+
+def _one_per_layer(caught: npt.NDArray[np.int64], vertices: npt.NDArray[np.float64],
+                   rest: npt.NDArray[np.float64] | None, tcp: npt.NDArray[np.float64]
+                   ) -> npt.NDArray[np.int64]:
+    """Of the ``caught`` vertex indices, the one nearest the tool's axis (``tcp`` (3,)) in
+    each layer: those within :data:`LAYER_SPAN_M` of a kept one in the laid-out cloth
+    (``rest`` (V, 3); None keeps all) are its layer's.
+
+    A pinch holds the cloth along the fingers' edge, and the cloth turns about it as it is
+    folded over. Anchoring a whole patch fixes it to the hand the way it lay when grasped:
+    folded over, the patch's inner half then lands beyond the grasp point instead of between
+    it and the crease, and drags the layer with it (measured: a towel's folded half laid
+    3.4 cm past where it should, IoU 0.73 against 0.97 with one vertex per layer).
+    """
+    if rest is None or len(caught) <= 1:
+        return caught
+    order = caught[np.argsort(np.linalg.norm(vertices[caught, :2] - tcp[:2], axis=1))]
+    kept: list[int] = []
+    for v in order:
+        if all(np.linalg.norm(rest[v] - rest[k]) > LAYER_SPAN_M for k in kept):
+            kept.append(int(v))
+    return np.array(kept, dtype=np.int64)

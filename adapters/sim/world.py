@@ -45,6 +45,7 @@ class SimWorld:
         self.table = -1
         self.arms: dict[str, int] = {}
         self.cloths: list[int] = []
+        self.cloth_rest: dict[int, np.ndarray] = {}  # body → (V, 3) its vertices as laid out
         self._assets: tempfile.TemporaryDirectory[str] | None = None
         self._asset_count = 0
         # Run (and cleared) when a gripper closes: e.g. releasing a folded layer's pins.
@@ -206,11 +207,14 @@ class SimWorld:
         friction: float = 0.5,
         collision_margin_m: float = 0.004,
         texture: int | None = None,
+        rest: np.ndarray | None = None,
     ) -> int:
         """Load a mass-spring cloth from an OBJ mesh and keep the arms' links off it.
 
         An arm link that collides with cloth pressed onto the table makes it explode, so
-        arm–cloth collisions are filtered; grasping is done with anchors instead.
+        arm–cloth collisions are filtered; grasping is done with anchors instead. ``rest``:
+        (V, 3) metres, the mesh's vertices as laid out flat, by which a gripper tells the
+        layers of a folded cloth apart (see ``SimArm.close_gripper``).
         """
         cid = self.cid
         body = p.loadSoftBody(
@@ -229,6 +233,8 @@ class SimWorld:
             for link in range(-1, p.getNumJoints(arm, physicsClientId=cid)):
                 p.setCollisionFilterPair(arm, body, link, -1, 0, physicsClientId=cid)
         self.cloths.append(body)
+        if rest is not None:
+            self.cloth_rest[int(body)] = np.asarray(rest, dtype=np.float64)
         return int(body)
 
     def place_arm(self, name: str, joints: Sequence[float], finger_m: float) -> None:
@@ -251,6 +257,7 @@ class SimWorld:
         for body in self.cloths:
             p.removeBody(body, physicsClientId=self.cid)
         self.cloths.clear()
+        self.cloth_rest.clear()
 
     def cloth_vertices(self, body: int) -> np.ndarray:
         """(V, 3) world positions in metres of a cloth's simulated vertices."""

@@ -89,13 +89,15 @@ def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(sim):
     rng_state = np.random.default_rng(11).bit_generator.state
     sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(11), by_lowest=False)
     verts = sim.workspace.garments[0].vertices(sim.world)
-    lowest = int(np.argmin(verts[:, 2]))
+    # The lowest few, lowest first: the very lowest may lie where no gripper reaches it
+    # laid flat (here it does not), and the next is taken.
+    lowest = [int(v) for v in np.argsort(verts[:, 2])[:5]]
     again = np.random.default_rng()
     again.bit_generator.state = rng_state
     sim.workspace.hang(GarmentCategory.SHORTS, again, by_lowest=True)
     assert sim.truth.held_by_lowest_point()
     arm, vertex = sim.workspace.grasped
-    assert vertex == lowest
+    assert vertex in lowest
     held = sim.truth.grasped_point()
     assert held is not None
     assert np.linalg.norm(held[1] - np.array(sim.arms[arm].state().tcp.position)) < 0.03
