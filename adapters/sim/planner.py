@@ -37,11 +37,12 @@ VALIDITY_RESOLUTION = 0.004
 hand)."""
 TOGETHER_STEP = 0.01
 """Arms moving together are checked at every 1 % of their common duration."""
-TOGETHER_CLEARANCE_M = 0.01
-"""How far apart arms moving together must keep. Less than :data:`ARM_CLEARANCE_M`: they
-start where each was brought, one after the other, to grasp one garment, which may be
-nearer than that (at 3 cm, a shirt's last fold, held at its hem's ends 30 cm apart, was
-refused at its very start, three times)."""
+TOGETHER_CLEARANCE_M = 0.025
+"""How far apart arms moving together must keep, once away from where they start (each was
+brought there, one after the other, to grasp one garment, which may be nearer than this: a
+shirt's last fold, held at its hem's ends 30 cm apart, was refused at its very start). At
+1 cm, a towel's g-fold that passed the check touched the other arm as it ran: the arms
+lag their paths a little under the cloth's load."""
 START_REGION_RAD = 0.15
 """Within this of the start (every joint), a planned state need not keep the clearance."""
 # Links checked against the table: the base and the first link stand on the table's edge,
@@ -138,7 +139,9 @@ class SimPlanner(Planner):
         """Sample the arms moving together (each trajectory over the same normalised time,
         as ``execute_together`` stretches them) every :data:`TOGETHER_STEP` and raise
         ``PlanningFailed`` at the first sample where two arms come nearer than
-        :data:`TOGETHER_CLEARANCE_M`."""
+        :data:`TOGETHER_CLEARANCE_M`; while both are still near where they start
+        (:data:`START_REGION_RAD`), only contact counts, as in :meth:`plan` (two arms
+        brought to grasp side by side may stand nearer than that, and must get away)."""
         if len(trajectories) < 2:
             return
         self._sync()
@@ -147,13 +150,17 @@ class SimPlanner(Planner):
                 for n, t in trajectories.items()}
         names = list(trajectories)
         for s in np.linspace(0.0, 1.0, round(1.0 / TOGETHER_STEP) + 1):
+            near_start = True
             for name in names:
                 traj = trajectories[name]
-                self._set(name, np.array([np.interp(s, norm[name], traj.positions[:, j])
-                                          for j in range(traj.positions.shape[1])]))
+                q = np.array([np.interp(s, norm[name], traj.positions[:, j])
+                              for j in range(traj.positions.shape[1])])
+                near_start &= float(np.max(np.abs(q - traj.positions[0]))) < START_REGION_RAD
+                self._set(name, q)
+            clearance = 0.0 if near_start else TOGETHER_CLEARANCE_M
             for a, b in itertools.combinations(names, 2):
                 if p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b],
-                                      TOGETHER_CLEARANCE_M, physicsClientId=cid):
+                                      clearance, physicsClientId=cid):
                     self._sync()
                     raise PlanningFailed(f"the {a} and {b} arms would meet {s:.0%} of the "
                                          "way along their paths together")
