@@ -74,7 +74,9 @@ class SimCell:
                              "tshirt_mesh": None if tshirt_mesh is None else str(tshirt_mesh),
                              "arm_scale": config.arm_scale, "time_step_s": config.time_step_s}
         self.world = SimWorld(config)
-        self.planner = SimPlanner(self.world, seed=config.seed)
+        self.planner = SimPlanner(self.world, seed=config.seed,
+                                  joint_speed_rad_s=config.joint_speed_rad_s,
+                                  cartesian_speed_m_s=config.cartesian_speed_m_s)
         self.arms: dict[str, SimArm] = {}
         self.cameras: dict[str, SimCamera] = {}
         view = np.array([XTION_WIDTH / XTION_640.fx, XTION_HEIGHT / XTION_640.fy]) * (

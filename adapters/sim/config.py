@@ -37,6 +37,13 @@ class SimConfig:
     arm_scale: float = 1.5
     arm_force_n: float = 87.0  # the Panda's joint torque limit for joints 1–4, in N·m
     tracking_tolerance_rad: float = 0.05
+    # Planned speeds: the joint speed of free motions (to grasp, back to rest) and the tool's
+    # speed along Cartesian paths (descents, g-folds). Measured on a T-shirt's scene: the
+    # arms lag their paths by 0.03 rad at 0.8 rad/s, 0.045 at 1.2, 0.06 at 1.6 (the Panda's
+    # limit is 2.2); a towel's g-fold lands the same at 0.15 and 0.3 m/s. Three quarters of a
+    # T-shirt job's wall time went into these motions at 0.8 rad/s and 0.15 m/s.
+    joint_speed_rad_s: float = 1.2
+    cartesian_speed_m_s: float = 0.25
     gripper_grasp_radius_m: float = 0.015
     gripper_reach_m: float = 0.03
     seed: int = 0

@@ -101,9 +101,10 @@ APPROACH_HEIGHT_M = 0.08
 GRASP_HEIGHT_M = 0.01  # the tool centre above the cloth when the gripper closes
 HINGE_STEPS = 240  # a half-turn of the set-up hinge, 1 s at 1/240 s
 RELEASE_SETTLE_STEPS = 60
-FOLD_TIME_SCALE = 0.5
-"""The arms fold at twice the planner's speed (0.3 m/s at the tool): the real robot took
-about 30 s per fold (thesis §3.9); the simulated fold keeps to 20 s of wall time."""
+FOLD_TIME_SCALE = 0.8
+"""The scripted folds run a little faster than the planner plans (0.3 m/s at the tool at its
+0.25 m/s): the real robot took about 30 s per fold (thesis §3.9); the simulated fold keeps
+to 20 s of wall time."""
 
 
 # -- geometry ---------------------------------------------------------------------------------
@@ -309,8 +310,9 @@ def fold_with_arms(
     ``GRASP_HEIGHT_M``), close, follow their g-fold paths together, open and retract. The
     top layer is the part of the cloth on the grasped side of the axis (``axis_point`` (3,),
     ``axis_dir`` (3,), world); with ``stack_layers`` it is then stacked at the cloth's
-    thickness (:func:`stack_layer`). Motion times are the planner's (0.15 m/s Cartesian),
-    multiplied by ``time_scale``. Raises ``PlanningFailed``/``IkFailed`` if an arm cannot.
+    thickness (:func:`stack_layer`). Motion times are the planner's
+    (``SimConfig.cartesian_speed_m_s``), multiplied by ``time_scale``. Raises
+    ``PlanningFailed``/``IkFailed`` if an arm cannot.
     """
     world, planner = cell.world, cell.planner
     garment = cell.workspace.garments[0]

@@ -48,8 +48,10 @@ ARMS_PIVOT_XY = (0.0, -1.0)
 """A point behind the arms' bases (world metres; the table's centre is the origin, the arms
 stand at its -y edge), about which the grasp points' bearings assign the arms."""
 MIN_ARM_GAP_M = 0.3
-"""Two grasp points nearer than this are held by one arm at their middle: two Pandas
-folding 25–30 cm apart met at the elbows (measured, in the simulated cell)."""
+"""Two grasp points nearer than this may be held by one arm at their middle: two Pandas
+folding 25–30 cm apart met at the elbows (measured, in the simulated cell). Held so, the
+ends of a narrow hem flop (a T-shirt's last fold, its hem 26 cm wide, landed skewed), so
+the fold stage tries both arms first and keeps them when their paths keep apart."""
 PEAK_SHARE = 0.8
 """A path peaks at most this share of its grasp point's distance from the axis above it: the
 cloth between the gripper and the axis is only that long, and a higher peak drags the rest of
@@ -118,8 +120,15 @@ def assign_arms(points: Sequence[npt.ArrayLike], *, swap: bool = False) -> list[
     return [other[n] for n in names] if swap else names
 
 
+def close_grasps(fold: Fold) -> bool:
+    """Whether ``fold`` grasps two points nearer than :data:`MIN_ARM_GAP_M`."""
+    g = fold.grasps
+    return len(g) == 2 and float(np.linalg.norm(g[0] - g[1])) < MIN_ARM_GAP_M
+
+
 def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.0,
-              peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False) -> list[ArmFold]:
+              peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False,
+              merge: bool = True) -> list[ArmFold]:
     """The arms' parts in ``fold`` (thesis §3.8, Fig. 3.10).
 
     ``surface_z``: the cloth's height (m) at each grasp point, from depth (NaN: unknown, the
@@ -127,14 +136,14 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     paths peak ``peak_height_m`` above the axis, or lower for a grasp point near it
     (:data:`PEAK_SHARE`); ``swap`` swaps the arms
     (:func:`assign_arms`). Two grasp points nearer than :data:`MIN_ARM_GAP_M` are held by
-    one arm at their middle.
+    one arm at their middle, unless ``merge`` is False.
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
     direction = fold.direction
     normal = np.array([-direction[1], direction[0]])
     grasps: Sequence[npt.NDArray[np.float64]] = fold.grasps
-    if len(grasps) == 2 and float(np.linalg.norm(grasps[0] - grasps[1])) < MIN_ARM_GAP_M:
+    if merge and close_grasps(fold):
         grasps = [(grasps[0] + grasps[1]) / 2.0]
         surface_z = [float(np.nanmax(surface_z)) if np.isfinite(surface_z).any()
                      else float("nan")]

@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import itertools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -57,7 +58,7 @@ from domain.perception.polygon_model import PolygonalModel
 from domain.perception.projection import heights_at, pixels_to_table, world_to_pixels
 from domain.perception.segmentation import segment
 from domain.perception.spread_pose import ModelFit, SpreadPerception, fit_contour, fit_models
-from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold, arm_folds
+from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold, arm_folds, close_grasps
 from domain.planning.fold_plans import Fold, fold_count, fold_options
 from state_machine.context import StageContext
 from state_machine.registry import StageRegistry
@@ -287,8 +288,12 @@ class FoldStage:
                 grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
                                            frame.camera_to_world)
                 surface = list(heights_at(frame, grasp_px))
-                for swap in (False, True):
-                    parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap)
+                # Both arms for two grasp points, however near (checked together below);
+                # one arm at their middle only when two cannot.
+                merges = (False, True) if close_grasps(fold) else (False,)
+                for merge, swap in itertools.product(merges, (False, True)):
+                    parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
+                                      merge=merge)
                     try:
                         motion = _Motion(parts, {p.arm: self._plan_part(ctx, p) for p in parts})
                         # Each arm's part is planned around the other where it stands; the
@@ -367,16 +372,20 @@ class FoldStage:
               state: dict[str, Any]) -> None:
         """Approach, grasp, g-fold, release, and back to rest (thesis §3.8)."""
         arms = [p.arm for p in motion.parts]
-        # One arm reaches its grasp, then the other, planned anew with the first arm where
-        # it now is: approaching together, two arms bound for nearby points met on the way.
-        for k, part in enumerate(motion.parts):
-            if k > 0:
-                t0 = time.perf_counter()
-                motion.plans[part.arm] = self._plan_part(ctx, part)
-                timer.planning_s += time.perf_counter() - t0
-            steps = motion.plans[part.arm]
-            self._move(ctx, {part.arm: steps["approach"]}, timer, "approach")
-            self._move(ctx, {part.arm: steps["down"]}, timer, "descent")
+        if self._together(ctx, timer, motion.step("approach")):
+            self._move(ctx, motion.step("approach"), timer, "approach")
+            self._move(ctx, motion.step("down"), timer, "descent")
+        else:
+            # One arm reaches its grasp, then the other, planned anew with the first arm
+            # where it now is.
+            for k, part in enumerate(motion.parts):
+                if k > 0:
+                    t0 = time.perf_counter()
+                    motion.plans[part.arm] = self._plan_part(ctx, part)
+                    timer.planning_s += time.perf_counter() - t0
+                steps = motion.plans[part.arm]
+                self._move(ctx, {part.arm: steps["approach"]}, timer, "approach")
+                self._move(ctx, {part.arm: steps["down"]}, timer, "descent")
         for part in motion.parts:
             if not ctx.cell.arm(part.arm).close_gripper().holding:
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
@@ -405,15 +414,25 @@ class FoldStage:
 
     def _to_rest(self, ctx: StageContext, state: dict[str, Any], timer: _Timer,
                  arms: Sequence[str]) -> None:
-        """Each arm back to its rest pose, one after the other: each path is planned around
-        the other arm where it stands (planned together, two arms that had folded side by
-        side met on their ways back). The arm nearer the robot goes first, out of the way
-        of the one reaching past it; when its way is blocked (the other arm stands where it
-        would go), the other goes first. Raises the last planning error when no arm left
-        can go."""
+        """Each arm back to its rest pose: both at once where their paths, each planned
+        around the other where it stands, keep apart all the way; otherwise one after the
+        other (planned together without that check, two arms that had folded side by side
+        met on their ways back). The arm nearer the robot goes first, out of the way of the
+        one reaching past it; when its way is blocked (the other arm stands where it would
+        go), the other goes first. Raises the last planning error when no arm left can go."""
         planner = ctx.cell.require_planner()
         left = sorted((a for a in arms if a in state["rest"]),
                       key=lambda a: ctx.cell.arm(a).state().tcp.position[1])
+        if len(left) == 2:
+            t0 = time.perf_counter()
+            try:
+                both = {a: planner.plan(a, _pose(state["rest"][a])) for a in left}
+            except (IkFailed, PlanningFailed):
+                both = {}
+            timer.planning_s += time.perf_counter() - t0
+            if both and self._together(ctx, timer, both):
+                self._move(ctx, both, timer, "way to rest")
+                return
         tries = dict.fromkeys(left, 0)
         while left:
             error: FoldcellError | None = None
@@ -435,6 +454,22 @@ class FoldStage:
             else:
                 assert error is not None
                 raise error
+
+    def _together(self, ctx: StageContext, timer: _Timer,
+                  trajectories: Mapping[str, Trajectory]) -> bool:
+        """Whether two arms' trajectories, each planned around the other where it stands,
+        may run at once (``Planner.check_together``): two arms going to grasp, or back to
+        rest, side by side take half the time of one after the other."""
+        if len(trajectories) < 2:
+            return False
+        t0 = time.perf_counter()
+        try:
+            ctx.cell.require_planner().check_together(trajectories)
+        except PlanningFailed:
+            return False
+        finally:
+            timer.planning_s += time.perf_counter() - t0
+        return True
 
     def _make_safe(self, ctx: StageContext, state: dict[str, Any], timer: _Timer) -> None:
         """After a failure or a cut-off attempt: let go, rise, and go back to rest, so the

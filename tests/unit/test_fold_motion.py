@@ -17,6 +17,7 @@ from domain.planning.fold_motion import (
     TILTS_RAD,
     arm_folds,
     assign_arms,
+    close_grasps,
 )
 from domain.planning.fold_plans import Fold
 from domain.planning.gfold import PEAK_HEIGHT_M
@@ -82,6 +83,10 @@ def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:
     assert part.arm == "right"
     assert part.grasp[:2] == pytest.approx([0.3 - GRASP_INSET_M, 0.0])
     assert part.grasp[2] == pytest.approx(0.002 + GRASP_HEIGHT_M)
+    # Asked not to merge them, the fold keeps both arms (the stage tries that first).
+    assert close_grasps(close)
+    assert sorted(p.arm for p in arm_folds(close, [0.0, 0.0], merge=False)) == ["left", "right"]
+    assert not close_grasps(FOLD)
 
 
 def test_heights_and_grasps_must_pair_up() -> None:

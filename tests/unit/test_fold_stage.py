@@ -152,10 +152,11 @@ def test_an_empty_grasp_ends_the_attempt_with_the_grippers_open(perception) -> N
 
 
 def test_an_arm_whose_way_to_rest_is_blocked_waits_for_the_other(perception) -> None:
-    # The first arm's way back is refused (the other stands where it would go): the other
-    # goes first, then the first; the attempt ends as a retry, not with an arm left out.
+    # The first arm's way back is refused (the other stands where it would go), both when
+    # the two are planned to go together and alone: the other goes first, then the first;
+    # the attempt ends as a retry, not with an arm left out.
     run = Run(perception, holding=False)
-    run.world.rest_blocked = 1
+    run.world.rest_blocked = 2
     outcome = run.attempt()
     assert outcome.kind is OutcomeKind.RETRY
     assert outcome.code == "grasp_failed"
