@@ -249,29 +249,35 @@ class SimArm(Arm):
         )
 
 
-LAYER_SPAN_M = 2.0 * PINCH_RADIUS_M
-"""Two caught vertices further apart than this in the laid-out cloth are of different
-layers (a fold brings together vertices twice their distance from its crease apart)."""
+SAME_LAYER_STRETCH = 1.5
+"""Two caught vertices are of one layer when they lay at most this many times as far apart in
+the laid-out cloth as they are now, plus :data:`SAME_LAYER_SLACK_M`; a fold brings together
+vertices that lay twice their distance from its crease apart."""
+SAME_LAYER_SLACK_M = 0.01
 
 
 def _one_per_layer(caught: npt.NDArray[np.int64], vertices: npt.NDArray[np.float64],
                    rest: npt.NDArray[np.float64] | None, tcp: npt.NDArray[np.float64]
                    ) -> npt.NDArray[np.int64]:
     """Of the ``caught`` vertex indices, the one nearest the tool's axis (``tcp`` (3,)) in
-    each layer: those within :data:`LAYER_SPAN_M` of a kept one in the laid-out cloth
-    (``rest`` (V, 3); None keeps all) are its layer's.
+    each layer (``vertices`` (V, 3) now; ``rest`` (V, 3) as laid out, None keeps all); a
+    vertex is of a kept one's layer when they lay about as far apart as they are now
+    (:data:`SAME_LAYER_STRETCH`).
 
     A pinch holds the cloth along the fingers' edge, and the cloth turns about it as it is
     folded over. Anchoring a whole patch fixes it to the hand the way it lay when grasped:
     folded over, the patch's inner half then lands beyond the grasp point instead of between
     it and the crease, and drags the layer with it (measured: a towel's folded half laid
-    3.4 cm past where it should, IoU 0.73 against 0.97 with one vertex per layer).
+    3.4 cm past where it should, IoU 0.73 against 0.97 with one vertex per layer). Near a
+    crease the layers lay close together too, but they are nearer still now.
     """
     if rest is None or len(caught) <= 1:
         return caught
     order = caught[np.argsort(np.linalg.norm(vertices[caught, :2] - tcp[:2], axis=1))]
     kept: list[int] = []
     for v in order:
-        if all(np.linalg.norm(rest[v] - rest[k]) > LAYER_SPAN_M for k in kept):
+        laid = np.linalg.norm(rest[kept] - rest[v], axis=1)
+        now = np.linalg.norm(vertices[kept] - vertices[v], axis=1)
+        if not np.any(laid <= SAME_LAYER_STRETCH * now + SAME_LAYER_SLACK_M):
             kept.append(int(v))
     return np.array(kept, dtype=np.int64)

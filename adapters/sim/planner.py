@@ -223,7 +223,8 @@ class SimPlanner(Planner):
         other arm."""
         self._set(arm, q)
         cid, body = self.shadow.cid, self.shadow.arms[arm]
-        p.performCollisionDetection(physicsClientId=cid)
+        # getClosestPoints tests the bodies where they stand now; a full collision pass
+        # first changed none of 3000 random states' answers and cost a fifth of the time.
         for link in _TABLE_CHECKED_LINKS:
             if p.getClosestPoints(body, self.shadow.table, 0.0, linkIndexA=link,
                                   physicsClientId=cid):
