@@ -77,6 +77,17 @@ def test_both_algorithms_find_the_brute_force_optimum(seed: int) -> None:
         assert cost_of(c, idx) == pytest.approx(found.cost, abs=1e-9)
 
 
+def _square() -> tuple[np.ndarray, PolygonalModel]:
+    """A 12-point square (its corners every third point) and a square model."""
+    side = np.linspace(0, 1, 4)[:-1]
+    square = np.concatenate([np.stack([side, 0 * side], 1), np.stack([1 + 0 * side, side], 1),
+                             np.stack([1 - side, 1 + 0 * side], 1),
+                             np.stack([0 * side, 1 - side], 1)]) * 100
+    model = PolygonalModel("square", ("a", "b", "c", "d"), np.full(4, np.pi / 2),
+                           np.full(4, 0.01), np.full(4, 0.25), np.full(4, 0.001))
+    return square, model
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_the_restricted_matching_finds_the_best_mapping_among_the_allowed_ones(seed: int
                                                                              ) -> None:
@@ -101,12 +112,7 @@ def test_the_restricted_matching_finds_the_best_mapping_among_the_allowed_ones(s
 def test_a_restriction_keeps_the_names_of_a_symmetric_shape_in_place() -> None:
     # A square fits equally well one corner round; allowing "a" only the corner at point 3
     # (and the others anywhere) names them from there.
-    side = np.linspace(0, 1, 4)[:-1]
-    square = np.concatenate([np.stack([side, 0 * side], 1), np.stack([1 + 0 * side, side], 1),
-                             np.stack([1 - side, 1 + 0 * side], 1),
-                             np.stack([0 * side, 1 - side], 1)]) * 100
-    model = PolygonalModel("square", ("a", "b", "c", "d"), np.full(4, np.pi / 2),
-                           np.full(4, 0.01), np.full(4, 0.25), np.full(4, 0.001))
+    square, model = _square()
     allowed = np.ones((12, 4), dtype=bool)
     allowed[:, 0] = np.arange(12) == 3
     for method in ("global", "local"):
@@ -119,12 +125,7 @@ def test_a_restriction_keeps_the_names_of_a_symmetric_shape_in_place() -> None:
 
 def test_a_square_is_matched_corner_to_corner() -> None:
     # A 12-point square: its 4 corners (every third point) are where a square model fits.
-    side = np.linspace(0, 1, 4)[:-1]
-    square = np.concatenate([np.stack([side, 0 * side], 1), np.stack([1 + 0 * side, side], 1),
-                             np.stack([1 - side, 1 + 0 * side], 1),
-                             np.stack([0 * side, 1 - side], 1)]) * 100
-    model = PolygonalModel("square", ("a", "b", "c", "d"), np.full(4, np.pi / 2),
-                           np.full(4, 0.01), np.full(4, 0.25), np.full(4, 0.001))
+    square, model = _square()
     for method in ("global", "local"):
         found = match(square, model, method)
         assert sorted(int(i) for i in found.indices) == [0, 3, 6, 9]
