@@ -30,7 +30,7 @@ import functools
 import itertools
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -73,6 +73,9 @@ MAX_VERTEX_OFFSET_M = 0.10
 distance of where the fold should have put it (the restricted matching of §4.5); a fold
 that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
 grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
+PAIRED_ORIENTATIONS = 3
+"""Of the first arm's orientations that plan, how many are paired with each of the second
+arm's before the next arm assignment or fold is tried."""
 SAFE_HEIGHT_M = 0.12
 """Before going back to rest, a tool lower than this above the table rises first."""
 
@@ -280,7 +283,6 @@ class FoldStage:
         motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
         several approach directions per grasp point); the last planning error if none."""
         frame = view.frame
-        planner = ctx.cell.require_planner()
         t0 = time.perf_counter()
         error: FoldcellError | None = None
         try:
@@ -295,11 +297,7 @@ class FoldStage:
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
                                       merge=merge)
                     try:
-                        motion = _Motion(parts, {p.arm: self._plan_part(ctx, p) for p in parts})
-                        # Each arm's part is planned around the other where it stands; the
-                        # g-fold and the retreat are run together, so checked together.
-                        for step in ("fold", "retreat"):
-                            planner.check_together(motion.step(step))
+                        motion = self._plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue
@@ -309,11 +307,43 @@ class FoldStage:
         assert error is not None
         raise error
 
+    def _plan_parts(self, ctx: StageContext, parts: Sequence[ArmFold]) -> _Motion:
+        """Every arm's part of a fold, planned (:meth:`_part_plans`), at orientations whose
+        g-folds and retreats, run together, keep the arms apart (``check_together``): for
+        each of the first arm's first :data:`PAIRED_ORIENTATIONS` orientations that plan,
+        the second arm's orientations in turn (two hands at nearby grasps may touch at one
+        pair of orientations and not at the next)."""
+        planner = ctx.cell.require_planner()
+        if len(parts) == 1:
+            return _Motion(list(parts), {parts[0].arm: next(self._part_plans(ctx, parts[0]))})
+        first, second = parts
+        error: FoldcellError | None = None
+        for plans in itertools.islice(self._part_plans(ctx, first), PAIRED_ORIENTATIONS):
+            for other in self._part_plans(ctx, second):
+                motion = _Motion(list(parts), {first.arm: plans, second.arm: other})
+                try:
+                    for step in ("fold", "retreat"):
+                        planner.check_together(motion.step(step))
+                except PlanningFailed as exc:
+                    error = exc
+                    continue
+                return motion
+        if error is None:  # the first arm planned at no orientation, or the second did not
+            raise PlanningFailed(f"the {first.arm} and {second.arm} arms' parts do not plan")
+        raise error
+
     def _plan_part(self, ctx: StageContext, part: ArmFold) -> dict[str, Trajectory]:
         """One arm's approach, descent, g-fold and retreat, planned end to end at the first
         of its tool orientations for which all four plan."""
+        return next(self._part_plans(ctx, part))
+
+    def _part_plans(self, ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajectory]]:
+        """One arm's approach, descent, g-fold and retreat, planned end to end at each of its
+        tool orientations for which all four plan, in turn; raises the last planning error
+        when none does."""
         planner = ctx.cell.require_planner()
         error: FoldcellError | None = None
+        found = False
         for k in range(len(part.orientations)):
             try:
                 approach = planner.plan(part.arm, part.pose(part.above, k))
@@ -326,9 +356,11 @@ class FoldStage:
             except (PlanningFailed, IkFailed) as exc:
                 error = exc
                 continue
-            return {"approach": approach, "down": down, "fold": fold, "retreat": retreat}
-        assert error is not None
-        raise error
+            found = True
+            yield {"approach": approach, "down": down, "fold": fold, "retreat": retreat}
+        if not found:
+            assert error is not None
+            raise error
 
     def _resolve(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
                  view: _View, timer: _Timer) -> tuple[str | None, _View]:
