@@ -328,8 +328,7 @@ class FoldStage:
                     error = exc
                     continue
                 return motion
-        if error is None:  # the first arm planned at no orientation, or the second did not
-            raise PlanningFailed(f"the {first.arm} and {second.arm} arms' parts do not plan")
+        assert error is not None  # an arm planning at no orientation raised from its plans
         raise error
 
     def _plan_part(self, ctx: StageContext, part: ArmFold) -> dict[str, Trajectory]:
