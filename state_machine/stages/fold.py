@@ -229,7 +229,8 @@ class FoldStage:
             ctx.save(state)
         model = self._model(state, perception)
         fit = None
-        if "model" in state and "seen" in state and "pending" not in state:
+        known = "model" in state and "seen" in state
+        if known and "pending" not in state:
             near = _near(state["seen"], model.names, frame)
             try:
                 fit = fit_contour(contour, model, perception.method, allowed=near)
@@ -238,7 +239,7 @@ class FoldStage:
                     raise
         if fit is None:
             fit = fit_contour(contour, model, perception.method)
-            if "model" in state and "seen" in state:
+            if known:
                 fit = relabelled(fit, state["seen"])
         state["seen"] = {n: [round(float(x), 2), round(float(y), 2)]
                          for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
@@ -392,8 +393,7 @@ class FoldStage:
         if per_vertex > MAX_COST_PER_VERTEX:
             return (f"the folded model fits at {per_vertex:.1f} per vertex after fold "
                     f"{pending['fold']} (at most {MAX_COST_PER_VERTEX:g})"), view
-        offset, _ = _largest_offset(fit, pending["expected"], view.frame)
-        state["last_offset_m"] = round(offset, 4)
+        state["last_offset_m"] = round(_largest_offset(fit, pending["expected"], view.frame), 4)
         ctx.save(state)
         return None, view
 
@@ -464,13 +464,10 @@ class FoldStage:
             if both and self._together(ctx, timer, both):
                 self._move(ctx, both, timer, "way to rest")
                 return
-        tries = dict.fromkeys(left, 0)
+        # Each round moves one arm or raises: the first arm, in order, whose way plans.
         while left:
             error: FoldcellError | None = None
             for arm in left:
-                if tries[arm] >= 2:
-                    continue
-                tries[arm] += 1
                 t0 = time.perf_counter()
                 try:
                     plan = planner.plan(arm, _pose(state["rest"][arm]))
@@ -524,9 +521,8 @@ class FoldStage:
         try:
             self._to_rest(ctx, state, timer, sorted(ctx.cell.arms))
         except (IkFailed, PlanningFailed) as exc:
-            at_rest = [n for n in sorted(ctx.cell.arms) if n in state["rest"] and _near_pose(
+            stuck = [n for n in sorted(ctx.cell.arms) if n not in state["rest"] or not _near_pose(
                 ctx.cell.arm(n).state().tcp, _pose(state["rest"][n]))]
-            stuck = [n for n in sorted(ctx.cell.arms) if n not in at_rest]
             who = f"{stuck[0]} arm" if len(stuck) == 1 else "arms"
             raise ArmNotAtRest(f"the {who} could not go back to rest: {exc.message}") from exc
 
@@ -619,23 +615,17 @@ def _near(expected: Mapping[str, Sequence[float]], names: Sequence[str], frame: 
 
 
 def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
-                    frame: RgbdFrame) -> tuple[float, str]:
+                    frame: RgbdFrame) -> float:
     """The largest distance on the table (m) from where a vertex was expected to the nearest
-    fitted vertex, and that vertex's name.
-
-    The nearest vertex, whatever its name: a folded towel or a folded pair of pants is
-    nearly a rectangle, whose vertices the matching may name one place round (or squeeze
-    two into one corner); a fold that went wrong leaves no vertex near where one should be.
-    """
+    fitted vertex, whatever its name: the stage record's ``vertex_offset_m`` (the restricted
+    fit keeps it within :data:`MAX_VERTEX_OFFSET_M`)."""
     names = [n for n in expected if n in fit.names]
     if not names:
-        return 0.0, ""
+        return 0.0
     seen = pixels_to_table(fit.polygon, frame.intrinsics, frame.camera_to_world)
     want = pixels_to_table([expected[n] for n in names], frame.intrinsics,
                            frame.camera_to_world)
-    dist = np.linalg.norm(want[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1)
-    k = int(np.argmax(dist))
-    return float(dist[k]), names[k]
+    return float(np.linalg.norm(want[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1).max())
 
 
 def _near_pose(a: Pose, b: Pose, tolerance_m: float = 0.01) -> bool:
