@@ -38,6 +38,11 @@ FINGER_OPEN_M = 0.04
 FINGER_FORCE_N = 40.0
 GRIPPER_STEPS = 60  # a quarter of a second at 1/240 s
 SETTLE_STEPS = 24
+MAX_SETTLE_STEPS = 240
+"""After a trajectory's end, an arm still off its last point by more than the tracking
+tolerance is held there up to this many more steps (1 s) before the motion is judged: a
+controller under a hanging cloth's load arrives late, not wrong (a g-fold ended 0.052 and
+0.104 rad off at 0.25 m/s, and failed, though it would have settled)."""
 TOUCH_DISTANCE_M = 0.001
 """A contact point counts as a touch at this separation or less (negative: penetration)."""
 PINCH_DEPTH_M = 0.03  # the fingertips reach this far below the tool centre
@@ -101,10 +106,22 @@ class SimArm(Arm):
                 self.world.step()
                 worst = max(worst, float(np.max(np.abs(self._joints(cid, body) - target))))
                 touched |= self.contacts()
+            tol = self.world.config.tracking_tolerance_rad
+            last = trajectory.positions[-1]
+            for _ in range(MAX_SETTLE_STEPS):
+                if self._stop.is_set():
+                    self._hold(cid, body)
+                    return Execution(completed=False, stopped=True,
+                                     duration_s=time.perf_counter() - started,
+                                     message="stopped", max_tracking_error_rad=worst,
+                                     collisions=tuple(sorted(touched)))
+                if np.max(np.abs(self._joints(cid, body) - last)) <= tol:
+                    break
+                self.world.step()
+                touched |= self.contacts()
         finally:
             self._moving = False
             self.world.command_done()
-        tol = self.world.config.tracking_tolerance_rad
         final = float(np.max(np.abs(self._joints(cid, body) - trajectory.positions[-1])))
         return Execution(
             completed=final <= tol, duration_s=time.perf_counter() - started,

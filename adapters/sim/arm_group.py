@@ -11,7 +11,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from adapters.sim.arm import SETTLE_STEPS, SimArm, joint_forces
+from adapters.sim.arm import MAX_SETTLE_STEPS, SETTLE_STEPS, SimArm, joint_forces
 from adapters.sim.world import PANDA_ARM_JOINTS, SimWorld
 from domain.motion import Execution, Trajectory
 from domain.ports import ArmGroup
@@ -73,7 +73,20 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
                     worst[name] = max(worst[name], float(np.max(np.abs(
                         _joints(world, name) - target))))
                     touched[name] |= arms[name].contacts()
-    tol = world.config.tracking_tolerance_rad
+        tol = world.config.tracking_tolerance_rad
+        for k in range(0 if stopped else MAX_SETTLE_STEPS):
+            if any(arms[n].stop_requested for n in trajectories):
+                for n in trajectories:
+                    arms[n].hold()
+                stopped = True
+                break
+            if all(np.max(np.abs(_joints(world, n) - t.positions[-1])) <= tol
+                   for n, t in trajectories.items()):
+                break
+            world.step()
+            if k % 8 == 0:
+                for name in trajectories:
+                    touched[name] |= arms[name].contacts()
     out = {}
     for name, traj in trajectories.items():
         final = float(np.max(np.abs(_joints(world, name) - traj.positions[-1])))

@@ -45,6 +45,11 @@ shirt's last fold, held at its hem's ends 30 cm apart, was refused at its very s
 lag their paths a little under the cloth's load."""
 START_REGION_RAD = 0.15
 """Within this of the start (every joint), a planned state need not keep the clearance."""
+START_PENETRATION_M = 0.005
+"""Within the start region, links may also touch, by up to this much: position control lags
+its path under a cloth's load, and an arm that ended a g-fold brushing the other (or the
+table) could otherwise plan no way out at all ("the left arm starts in collision"), and the
+stage could not bring it back to rest."""
 # Links checked against the table: the base and the first link stand on the table's edge,
 # and the hand and fingers may brush the table top when they grasp cloth lying on it.
 _TABLE_CHECKED_LINKS = tuple(range(2, 8))
@@ -126,9 +131,10 @@ class SimPlanner(Planner):
                 break
         if goal_q is None:
             raise PlanningFailed(f"no collision-free IK solution for {arm} at {goal.position}")
-        # Where the arm is, it need only not touch: a path away from there is planned
-        # with the clearance (a state nearer than that is where two arms stood to fold).
-        if not self._valid(arm, start, clearance_m=0.0):
+        # Where the arm is, it need only not touch deeper than START_PENETRATION_M: a path
+        # away from there is planned with the clearance (a state nearer than that is where
+        # two arms stood to fold).
+        if not self._valid(arm, start, clearance_m=0.0, penetration_m=START_PENETRATION_M):
             raise PlanningFailed(f"the {arm} arm starts in collision")
         positions = self._rrt_connect(arm, start, goal_q)
         dts = [self._joint_time(positions[i], positions[i + 1])
@@ -140,8 +146,9 @@ class SimPlanner(Planner):
         as ``execute_together`` stretches them) every :data:`TOGETHER_STEP` and raise
         ``PlanningFailed`` at the first sample where two arms come nearer than
         :data:`TOGETHER_CLEARANCE_M`; while both are still near where they start
-        (:data:`START_REGION_RAD`), only contact counts, as in :meth:`plan` (two arms
-        brought to grasp side by side may stand nearer than that, and must get away)."""
+        (:data:`START_REGION_RAD`), only contact deeper than :data:`START_PENETRATION_M`
+        counts, as in :meth:`plan` (two arms brought to grasp side by side may stand nearer
+        than that, and must get away)."""
         if len(trajectories) < 2:
             return
         self._sync()
@@ -159,8 +166,9 @@ class SimPlanner(Planner):
                 self._set(name, q)
             clearance = 0.0 if near_start else TOGETHER_CLEARANCE_M
             for a, b in itertools.combinations(names, 2):
-                if p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b],
-                                      clearance, physicsClientId=cid):
+                near = p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b], clearance,
+                                          physicsClientId=cid)
+                if _touching(near, START_PENETRATION_M) if near_start else near:
                     self._sync()
                     raise PlanningFailed(f"the {a} and {b} arms would meet {s:.0%} of the "
                                          "way along their paths together")
@@ -218,20 +226,23 @@ class SimPlanner(Planner):
                 return q
         return None
 
-    def _valid(self, arm: str, q: np.ndarray, clearance_m: float = ARM_CLEARANCE_M) -> bool:
+    def _valid(self, arm: str, q: np.ndarray, clearance_m: float = ARM_CLEARANCE_M,
+               penetration_m: float = 0.0) -> bool:
         """Whether ``q`` keeps the arm clear of the table and ``clearance_m`` clear of the
-        other arm."""
+        other arm; with ``clearance_m`` 0, touching by up to ``penetration_m`` is allowed."""
         self._set(arm, q)
         cid, body = self.shadow.cid, self.shadow.arms[arm]
         # getClosestPoints tests the bodies where they stand now; a full collision pass
         # first changed none of 3000 random states' answers and cost a fifth of the time.
         for link in _TABLE_CHECKED_LINKS:
-            if p.getClosestPoints(body, self.shadow.table, 0.0, linkIndexA=link,
-                                  physicsClientId=cid):
+            if _touching(p.getClosestPoints(body, self.shadow.table, 0.0, linkIndexA=link,
+                                            physicsClientId=cid), penetration_m):
                 return False
         for other_name, other in self.shadow.arms.items():
-            if other_name != arm and p.getClosestPoints(body, other, clearance_m,
-                                                        physicsClientId=cid):
+            if other_name == arm:
+                continue
+            near = p.getClosestPoints(body, other, clearance_m, physicsClientId=cid)
+            if near if clearance_m > 0.0 else _touching(near, penetration_m):
                 return False
         return True
 
@@ -254,10 +265,13 @@ class SimPlanner(Planner):
 
         def valid(state: Any) -> bool:
             q = np.array([state[i] for i in range(7)])
-            # Near the start, only contact counts: the arm may stand nearer the other than
-            # the clearance (where two arms folded side by side), and must get away.
+            # Near the start, only contact deeper than START_PENETRATION_M counts: the arm
+            # may stand nearer the other than the clearance (where two arms folded side by
+            # side), and must get away.
             near_start = float(np.max(np.abs(q - start))) < START_REGION_RAD
-            return self._valid(arm, q, 0.0 if near_start else ARM_CLEARANCE_M)
+            if near_start:
+                return self._valid(arm, q, 0.0, penetration_m=START_PENETRATION_M)
+            return self._valid(arm, q, ARM_CLEARANCE_M)
 
         si.setStateValidityChecker(valid)
         # A share of the space's extent (about 13 rad across the Panda's 7 joints): 1 %
@@ -287,6 +301,15 @@ class SimPlanner(Planner):
         path.interpolate(steps)
         return np.array([[path.getState(k)[i] for i in range(7)]
                          for k in range(path.getStateCount())])
+
+
+def _touching(points: Sequence[Any], penetration_m: float = 0.0) -> bool:
+    """Whether ``getClosestPoints``' answers (queried at distance 0) hold a contact deeper
+    than ``penetration_m`` (field 8 is the distance, negative inside); with 0 every answer
+    counts, as the query's bound alone would have it."""
+    if penetration_m <= 0.0:
+        return bool(points)
+    return any(float(c[8]) < -penetration_m for c in points)
 
 
 def _densify(poses: Sequence[Pose], step_m: float) -> list[Pose]:

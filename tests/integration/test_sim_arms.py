@@ -9,13 +9,14 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from adapters.sim.arm import SimArm
+from adapters.sim.arm import JOINT_NAMES, SimArm
 from adapters.sim.arm_group import execute_together
 from adapters.sim.config import SimConfig
-from adapters.sim.planner import SimPlanner
+from adapters.sim.planner import START_PENETRATION_M, SimPlanner
 from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
 from domain.errors import IkFailed, PlanningFailed
 from domain.geometry import Pose
+from domain.motion import Trajectory
 
 DOWN = GRIPPER_DOWN
 
@@ -146,3 +147,64 @@ def test_an_arm_pressed_into_the_table_reports_the_touch(cell):
     into = planner.cartesian("right", [Pose((0.2, 0.05, -0.03), DOWN)])
     result = arm.execute(into)
     assert "table" in result.collisions
+
+
+def _a_jump(world: SimWorld, arm: str, by_rad: float) -> Trajectory:
+    """A trajectory that turns the base joint by ``by_rad`` in one time step: faster than
+    the arm can follow, so it arrives late."""
+    q0 = np.array([s[0] for s in p.getJointStates(world.arms[arm], PANDA_ARM_JOINTS,
+                                                   physicsClientId=world.cid)])
+    q1 = q0.copy()
+    q1[0] += by_rad
+    return Trajectory(arm, JOINT_NAMES, np.stack([q0, q1]),
+                      np.array([0.0, world.config.time_step_s]))
+
+
+def test_an_arm_that_arrives_late_is_waited_for_not_failed(cell):
+    world, _ = cell
+    arm = SimArm(world, "right")
+    result = arm.execute(_a_jump(world, "right", 1.2))
+    assert result.completed, result.message
+    assert result.max_tracking_error_rad > world.config.tracking_tolerance_rad
+    arms = {n: SimArm(world, n) for n in ("left", "right")}
+    both = execute_together(world, arms, {n: _a_jump(world, n, -0.8) for n in arms})
+    assert all(r.completed for r in both.values()), {n: r.message for n, r in both.items()}
+
+
+def test_an_arm_that_cannot_reach_its_last_point_still_fails(cell):
+    world, planner = cell
+    arm = SimArm(world, "right")
+    assert arm.execute(planner.plan("right", Pose((0.2, 0.05, 0.10), DOWN))).completed
+    # 10 cm into the table: the table holds the tool up however long the arm is waited for.
+    into = planner.cartesian("right", [Pose((0.2, 0.05, -0.10), DOWN)])
+    result = arm.execute(into)
+    assert not result.completed
+    assert result.message.startswith("final tracking error")
+
+
+def _left_hand_into_right(world: SimWorld, planner: SimPlanner, x_m: float) -> float:
+    """Stand the right tool at (0.05, 0.3, 0.2) and the left at (``x_m``, 0.3, 0.2), the
+    left hand reaching into the right arm; returns how deep they meet (m)."""
+    for arm, x in (("right", 0.05), ("left", x_m)):
+        q = planner._ik(arm, Pose((x, 0.3, 0.2), DOWN), planner._live_joints(arm))
+        assert q is not None
+        world.place_arm(arm, q, 0.04)
+    points = p.getClosestPoints(world.arms["left"], world.arms["right"], 0.0,
+                                physicsClientId=world.cid)
+    return -min(c[8] for c in points)
+
+
+def test_an_arm_left_brushing_the_other_still_plans_its_way_out(cell):
+    world, planner = cell
+    # As an arm lagging its g-fold under the cloth's load can end: touching, a few mm in.
+    depth = _left_hand_into_right(world, planner, -0.252)
+    assert 0.0 < depth < START_PENETRATION_M
+    away = planner.plan("left", Pose((-0.35, 0.1, 0.25), DOWN))
+    assert SimArm(world, "left").execute(away).completed
+
+
+def test_an_arm_deep_in_the_other_does_not_plan(cell):
+    world, planner = cell
+    assert _left_hand_into_right(world, planner, -0.24) > 2 * START_PENETRATION_M
+    with pytest.raises(PlanningFailed, match="starts in collision"):
+        planner.plan("left", Pose((-0.35, 0.1, 0.25), DOWN))
