@@ -98,6 +98,9 @@ class SimSettings(_Section):
     # adapters/sim/scene_file.py). keep_scene = false starts every worker on an empty table.
     keep_scene: bool = True
     scene_file: Path = Path("./data/sim_scene.json")
+    # A garment let go of flat on the table keeps that shape as its cloth's rest shape, as
+    # real fabric takes a set where it is folded (see adapters/sim/crease_memory.py).
+    crease_memory: bool = True
 
     @field_validator("tshirt_mesh")
     @classmethod

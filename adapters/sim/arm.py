@@ -181,12 +181,13 @@ class SimArm(Arm):
     # -- the gripper ------------------------------------------------------------------------
 
     def open_gripper(self) -> None:
-        """Release what the gripper holds (remove its anchors) and open the fingers."""
-        cid = self.world.cid
-        for anchor in self._anchors:
-            p.removeConstraint(anchor, physicsClientId=cid)
+        """Release what the gripper holds (remove its anchors) and open the fingers; a
+        cloth nothing holds any more is then let go of (``SimWorld.let_go``)."""
+        released = {self.world.remove_anchor(anchor) for anchor in self._anchors}
         self._anchors.clear()
         self._drive_fingers(FINGER_OPEN_M)
+        for cloth in sorted(c for c in released if c is not None):
+            self.world.let_go(cloth)
         self.world.command_done()
 
     def close_gripper(self) -> Grasp:
@@ -231,8 +232,7 @@ class SimArm(Arm):
         self._drive_fingers(0.0)
         for cloth, near in caught:
             for v in near:
-                self._anchors.append(p.createSoftBodyAnchor(
-                    cloth, int(v), body, PANDA_HAND_LINK, physicsClientId=cid))
+                self._anchors.append(self.world.anchor(cloth, int(v), body, PANDA_HAND_LINK))
         self.world.command_done()
         return Grasp(holding=bool(self._anchors), width_m=self._finger_width(cid, body))
 

@@ -46,4 +46,7 @@ class SimConfig:
     cartesian_speed_m_s: float = 0.25
     gripper_grasp_radius_m: float = 0.015
     gripper_reach_m: float = 0.03
+    # A garment let go of flat on the table keeps that shape as its rest shape: real fabric
+    # takes a set and stays on the layer it was laid on (adapters.sim.crease_memory).
+    crease_memory: bool = True
     seed: int = 0

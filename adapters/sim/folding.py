@@ -158,7 +158,7 @@ class LayerSupport:
             return
         cid = self.world.cid
         for anchor in self.anchors:
-            p.removeConstraint(anchor, physicsClientId=cid)
+            self.world.remove_anchor(anchor)
         self.anchors.clear()
         if self.body >= 0:
             p.removeBody(self.body, physicsClientId=cid)
@@ -207,8 +207,7 @@ def stack_layer(world: SimWorld, garment: SimGarment, top: Indices, thickness_m:
     p.resetMeshData(garment.body, vertices=lifted.tolist(), physicsClientId=cid)
     pinned = top if pin is None else np.asarray(pin, dtype=np.int64)
     body = -1 if to_world else _invisible_static_body(world, lifted[pinned].mean(axis=0))
-    anchors = [int(p.createSoftBodyAnchor(garment.body, int(v), body, -1, physicsClientId=cid))
-               for v in pinned]
+    anchors = [world.anchor(garment.body, int(v), body) for v in pinned]
     world.step(settle_steps)
     return LayerSupport(world, garment.body, body, anchors, pinned,
                         lift[np.isin(top, pinned)])
@@ -234,8 +233,7 @@ def hinge_fold(world: SimWorld, garment: SimGarment, moving: Indices,
     body = _invisible_static_body(world, origin)
     dist = np.abs(signed_distance(garment.vertices(world)[moving], origin, d))
     held = moving[dist > free_band_m]
-    anchors = [int(p.createSoftBodyAnchor(garment.body, int(v), body, -1, physicsClientId=cid))
-               for v in held]
+    anchors = [world.anchor(garment.body, int(v), body) for v in held]
     hold = LayerSupport(world, garment.body, body, anchors, held, np.zeros(len(held)))
     try:
         for k in range(1, steps + 1):

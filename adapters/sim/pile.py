@@ -232,8 +232,7 @@ def lay_out_pile(workspace: SimWorkspace, categories: Sequence[GarmentCategory],
     for plan, shape, before in zip(plans, heap, placed, strict=True):
         garment = plan.spawn(world)
         p.resetMeshData(garment.body, vertices=shape.tolist(), physicsClientId=cid)
-        anchors = [int(p.createSoftBodyAnchor(garment.body, v, -1, -1, physicsClientId=cid))
-                   for v in range(len(shape))]
+        anchors = [world.anchor(garment.body, v, -1) for v in range(len(shape))]
         supports.append(LayerSupport(world, garment.body, -1, anchors,
                                      np.arange(len(shape), dtype=np.int64),
                                      shape[:, 2] - before[:, 2]))
@@ -382,8 +381,7 @@ def _try_crumple(config: SimConfig, table_friction: float, plan: _Plan) -> Point
                         vertices=_hanging(garment.vertices(world), plan.vertex).tolist(),
                         physicsClientId=cid)
         hook = _hook(world, (0.0, 0.0, HOOK_HEIGHT_M))
-        anchor = p.createSoftBodyAnchor(garment.body, plan.vertex, hook, -1,
-                                        physicsClientId=cid)
+        anchor = world.anchor(garment.body, plan.vertex, hook)
         world.step(round(HANG_S / dt))
         verts = garment.vertices(world)
         if not _sane(verts, THROUGH_TABLE_M):
@@ -402,7 +400,7 @@ def _try_crumple(config: SimConfig, table_friction: float, plan: _Plan) -> Point
             if lowered % CHECK_EVERY == 0 and not _sane(garment.vertices(world),
                                                          THROUGH_TABLE_M):
                 return None
-        p.removeConstraint(anchor, physicsClientId=cid)
+        world.remove_anchor(anchor)
         for _ in range(math.ceil(SETTLE_S / dt / CHECK_EVERY)):
             world.step(CHECK_EVERY)
             if not _sane(garment.vertices(world), THROUGH_TABLE_M):

@@ -17,6 +17,7 @@ import pybullet as p
 
 from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.config import DEFAULT_MESH_VERTICES
+from adapters.sim.crease_memory import set_creases
 from adapters.sim.garment import SimGarment, outline_of, spawn_garment
 from adapters.sim.mesh_assets import load_tshirt
 from adapters.sim.meshing import ClothMesh, mesh_outline
@@ -77,6 +78,16 @@ class SimWorkspace(Workspace):
         # How the scene now on the table was laid out (scenario, categories, seed), once
         # it is: the scene file records it, to lay it out again after a restart.
         self.layout: tuple[Scenario, tuple[str, ...], int | None] | None = None
+        if world.config.crease_memory:
+            world.let_go_hooks.append(self._let_go)
+
+    def _let_go(self, cloth: int) -> None:
+        """A gripper let go of ``cloth``: the garment keeps the shape it lies in
+        (``adapters.sim.crease_memory``)."""
+        for garment in self.garments:
+            if garment.body == cloth:
+                set_creases(self.world, garment)
+                return
 
     def reset(self) -> None:
         """Remove every garment and bring both arms home with open grippers."""

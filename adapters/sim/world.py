@@ -13,6 +13,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import cv2
 import numpy as np
@@ -21,7 +22,7 @@ import pybullet_data
 
 from adapters.sim import textures
 from adapters.sim.config import SimConfig
-from domain.errors import DeviceUnavailable
+from domain.errors import DeviceUnavailable, InvalidInput
 from domain.planning.gfold import TOOL_DOWN
 
 PANDA_URDF = "franka_panda/panda.urdf"
@@ -46,6 +47,10 @@ class SimWorld:
         self.arms: dict[str, int] = {}
         self.cloths: list[int] = []
         self.cloth_rest: dict[int, np.ndarray] = {}  # body → (V, 3) its vertices as laid out
+        self._cloth_args: dict[int, dict[str, Any]] = {}  # body → how add_cloth loaded it
+        self._anchors: dict[int, int] = {}  # anchor constraint → the cloth it holds
+        # Run with a cloth's body when a gripper lets go of it and nothing else holds it.
+        self.let_go_hooks: list[Callable[[int], None]] = []
         self._assets: tempfile.TemporaryDirectory[str] | None = None
         self._asset_count = 0
         # Run (and cleared) when a gripper closes: e.g. releasing a folded layer's pins.
@@ -235,7 +240,51 @@ class SimWorld:
         self.cloths.append(body)
         if rest is not None:
             self.cloth_rest[int(body)] = np.asarray(rest, dtype=np.float64)
+        self._cloth_args[int(body)] = {
+            "mass_kg": mass_kg, "elastic_stiffness": elastic_stiffness,
+            "bending_stiffness": bending_stiffness, "damping": damping, "friction": friction,
+            "collision_margin_m": collision_margin_m, "texture": texture}
         return int(body)
+
+    def reload_cloth(self, body: int, obj_path: Path) -> int:
+        """Load the cloth ``body`` anew from ``obj_path`` (the same mesh, vertex for vertex,
+        in a new shape), with the same mass, springs and texture, in place of the old body;
+        returns the new body. The springs' rest lengths are those of the new shape. Raises
+        ``InvalidInput`` while anything holds the cloth (its anchors would be lost)."""
+        if self.anchored(body):
+            raise InvalidInput("a cloth held by anchors cannot be reloaded")
+        args = self._cloth_args.pop(body)
+        rest = self.cloth_rest.pop(body, None)
+        p.removeBody(body, physicsClientId=self.cid)
+        self.cloths.remove(body)
+        return self.add_cloth(obj_path, position=(0.0, 0.0, 0.0), rest=rest, **args)
+
+    # -- anchors on cloth -------------------------------------------------------------------
+
+    def anchor(self, cloth: int, vertex: int, body: int, link: int = -1) -> int:
+        """Anchor a cloth vertex to a rigid body's link (``body`` -1: to the world); returns
+        the anchor's constraint id. Every anchor on cloth goes through here, so the world
+        knows whether anything holds a cloth (:meth:`anchored`)."""
+        anchor = int(p.createSoftBodyAnchor(cloth, int(vertex), body, link,
+                                            physicsClientId=self.cid))
+        self._anchors[anchor] = cloth
+        return anchor
+
+    def remove_anchor(self, anchor: int) -> int | None:
+        """Remove an anchor made by :meth:`anchor`; returns the cloth it held."""
+        cloth = self._anchors.pop(anchor, None)
+        p.removeConstraint(anchor, physicsClientId=self.cid)
+        return cloth
+
+    def anchored(self, cloth: int) -> bool:
+        """Whether any anchor holds ``cloth``."""
+        return cloth in self._anchors.values()
+
+    def let_go(self, cloth: int) -> None:
+        """A gripper has let go of ``cloth``: run the let-go hooks if nothing else holds it."""
+        if cloth in self.cloths and not self.anchored(cloth):
+            for hook in list(self.let_go_hooks):
+                hook(cloth)
 
     def place_arm(self, name: str, joints: Sequence[float], finger_m: float) -> None:
         """Put an arm's joints and fingers where given at once (no motion), and hold them
@@ -258,6 +307,8 @@ class SimWorld:
             p.removeBody(body, physicsClientId=self.cid)
         self.cloths.clear()
         self.cloth_rest.clear()
+        self._cloth_args.clear()
+        self._anchors.clear()
 
     def cloth_vertices(self, body: int) -> np.ndarray:
         """(V, 3) world positions in metres of a cloth's simulated vertices."""

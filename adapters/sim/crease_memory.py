@@ -1,0 +1,66 @@
+"""Crease memory: a garment laid down on the table keeps the shape it was laid down in.
+
+How the simulated cloth departs from real cloth, and what this does about it
+----------------------------------------------------------------------------
+Real fabric takes a set where it is folded, and a folded layer stays where it was put on
+the layer below, held there by friction between the layers. PyBullet's mass-spring cloth
+has neither: its springs keep the rest lengths of the flat mesh it was loaded from, so
+every crease is a compressed spring, and it runs without self-collision (see
+``adapters.sim.folding``), so nothing holds one layer on another. A later fold that lifts
+a folded layer then lets it spring open and swing off the layer it lay on. Measured on a
+T-shirt (seed 63) fold by fold against its ideal folds: the two side folds came out at IoU
+0.98 and 0.95; the last fold, bottom over top, which lifts both folded sides with the
+hem, opened them again, and ended at IoU 0.72, 1.37 times the ideal area.
+
+So when a gripper lets go of a garment and nothing else holds it (``SimWorld.let_go``),
+and the garment lies flat on the table (:func:`lies_flat`), the cloth is loaded again at
+its present shape (``SimWorld.reload_cloth``): its springs' rest lengths become those of
+the shape it was laid down in, the creases' included. The same T-shirt then ended at IoU
+0.82, 1.06 times the ideal area. What this departs from: the set is complete and
+permanent (real fabric recovers part of it), and it comes from the springs, not from
+friction, so a layer pulled off another (unfolding) resists being opened by its crease's
+springs rather than by friction. A garment that is not lying flat when let go (dropped
+from the air, hanging, crumpled) keeps its rest shape. A restart that restores the scene
+from its file (``adapters.sim.scene_file``) restores the shape, not the set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from adapters.sim.garment import SimGarment
+from adapters.sim.meshing import ClothMesh, write_obj
+from adapters.sim.world import SimWorld
+
+SETTLE_STEPS = 48
+"""Steps (0.2 s) the let-go garment settles before its shape is taken: the layer a
+gripper held at its thickness above the table drops onto it."""
+FLAT_MEDIAN_M = 0.02
+"""A garment lies flat when half its vertices are this near the table or nearer..."""
+FLAT_HIGH_M = 0.12
+"""...and none is higher than this: a crease's loop stands up to about 10 cm (measured:
+a T-shirt's after its third fold), a garment hanging or falling from a gripper far more."""
+
+
+def lies_flat(vertices: npt.NDArray[np.float64]) -> bool:
+    """Whether a cloth with ``vertices`` (V, 3) world metres lies flat on the table (z = 0)."""
+    z = vertices[:, 2]
+    return bool(np.median(z) <= FLAT_MEDIAN_M and np.max(z) <= FLAT_HIGH_M)
+
+
+def set_creases(world: SimWorld, garment: SimGarment) -> bool:
+    """Let the let-go ``garment`` settle, and, if it lies flat, make its shape its rest
+    shape (reload the cloth in it). Returns whether it did; the garment's ``body`` is then
+    the new one."""
+    world.step(SETTLE_STEPS)
+    verts = garment.vertices(world)
+    if not lies_flat(verts) or world.anchored(garment.body):
+        return False
+    mesh = garment.mesh
+    now = ClothMesh(vertices=verts, triangles=mesh.triangles, uv=mesh.uv,
+                    landmarks=mesh.landmarks, boundary=mesh.boundary)
+    # A fresh name: PyBullet caches a loaded mesh by its path.
+    path = write_obj(now, world.asset_dir / f"{world.new_asset_name('set')}.obj")
+    garment.body = world.reload_cloth(garment.body, path)
+    return True

@@ -1,0 +1,111 @@
+"""A garment let go of flat on the table keeps the shape it was laid down in: its creases
+take a set (``adapters.sim.crease_memory``)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from adapters.sim import folding
+from adapters.sim.cell import SimCell
+from adapters.sim.config import SimConfig
+from adapters.sim.crease_memory import lies_flat, set_creases
+from adapters.sim.garment import SimGarment
+from adapters.sim.workspace import _teleport_tool
+from domain.jobs import Scenario
+
+
+@pytest.fixture
+def sim() -> Iterator[SimCell]:
+    with SimCell(SimConfig(seed=7)) as cell:
+        yield cell
+
+
+def _towel(cell: SimCell) -> SimGarment:
+    cell.workspace.prepare(Scenario.SPREAD, ["towel"], 8)
+    return cell.workspace.garments[0]
+
+
+def _folded_in_half(cell: SimCell) -> SimGarment:
+    """A towel whose right half the set-up hinge turned over, let go without pins: its
+    crease is a bent spring."""
+    garment = _towel(cell)
+    verts = garment.vertices(cell.world)
+    centre = np.append(verts[:, :2].mean(axis=0), 0.005)
+    moving = np.flatnonzero(verts[:, 0] > centre[0])
+    hinge = folding._hinge_dir(verts[moving, :2], centre, np.array([0.0, 1.0, 0.0]))
+    folding.hinge_fold(cell.world, garment, moving, centre, hinge, lift_m=0.004,
+                       free_band_m=0.03).release()
+    return garment
+
+
+def _drift_without_gravity(cell: SimCell, garment: SimGarment) -> float:
+    """How far (m) the cloth's vertices move in a second with gravity off: only its own
+    springs move it."""
+    before = garment.vertices(cell.world)
+    p.setGravity(0, 0, 0, physicsClientId=cell.world.cid)
+    cell.world.step(240)
+    return float(np.max(np.linalg.norm(garment.vertices(cell.world) - before, axis=1)))
+
+
+def test_a_set_crease_no_longer_springs_open():
+    with SimCell(SimConfig(seed=7)) as cell:
+        garment = _folded_in_half(cell)
+        cell.world.step(48)
+        assert _drift_without_gravity(cell, garment) > 0.05  # the bent crease opens
+    with SimCell(SimConfig(seed=7)) as cell:
+        garment = _folded_in_half(cell)
+        laid = garment.vertices(cell.world)
+        assert set_creases(cell.world, garment)
+        # The same cloth, vertex for vertex, where it lay: only its rest shape changed.
+        assert np.max(np.linalg.norm(garment.vertices(cell.world) - laid, axis=1)) < 0.05
+        assert cell.world.cloths == [garment.body]
+        assert _drift_without_gravity(cell, garment) < 0.002
+
+
+def _grasp(cell: SimCell, arm: str, garment: SimGarment, near_xy: tuple[float, float]) -> None:
+    verts = garment.vertices(cell.world)
+    v = verts[int(np.argmin(np.linalg.norm(verts[:, :2] - near_xy, axis=1)))]
+    assert _teleport_tool(cell.world, arm, (v[0], v[1], v[2] + 0.01))
+    assert cell.arms[arm].close_gripper().holding
+
+
+def test_the_last_gripper_to_let_go_of_a_garment_sets_its_creases(sim):
+    garment = _folded_in_half(sim)
+    let_go: list[int] = []
+    sim.world.let_go_hooks.append(let_go.append)
+    _grasp(sim, "left", garment, (-0.3, 0.1))
+    _grasp(sim, "right", garment, (-0.1, 0.1))
+    sim.arms["left"].open_gripper()
+    assert let_go == []  # the right gripper still holds it
+    sim.arms["right"].open_gripper()
+    assert len(let_go) == 1
+    assert sim.world.cloths == [garment.body]
+    assert _drift_without_gravity(sim, garment) < 0.002
+
+
+def test_without_crease_memory_a_garment_keeps_its_cloth():
+    with SimCell(SimConfig(seed=7, crease_memory=False)) as cell:
+        garment = _folded_in_half(cell)
+        _grasp(cell, "left", garment, (-0.15, 0.1))
+        cell.arms["left"].open_gripper()
+        cell.world.step(48)
+        assert _drift_without_gravity(cell, garment) > 0.05
+
+
+def test_only_a_garment_lying_flat_takes_a_set():
+    flat = np.column_stack([np.random.default_rng(0).uniform(-0.3, 0.3, (200, 2)),
+                            np.full(200, 0.003)])
+    assert lies_flat(flat)
+    looped = flat.copy()
+    looped[:10, 2] = 0.08  # a crease standing up, as folds leave it
+    assert lies_flat(looped)
+    held_up = flat.copy()
+    held_up[0, 2] = 0.4  # a corner still in the air
+    assert not lies_flat(held_up)
+    hanging = flat.copy()
+    hanging[:, 2] = np.linspace(0.0, 0.1, 200)
+    assert not lies_flat(hanging)
