@@ -30,7 +30,7 @@ import functools
 import itertools
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -118,6 +118,35 @@ class _Motion:
     def step(self, name: str) -> dict[str, Trajectory]:
         """Every arm's trajectory of one step, to run together."""
         return {arm: steps[name] for arm, steps in self.plans.items()}
+
+
+class _Replay(Iterable[dict[str, Trajectory]]):
+    """A generator of plans that can be iterated again: what it has yielded is replayed, then
+    it goes on where it stopped; an error it raised is raised again at the same place."""
+
+    def __init__(self, plans: Iterator[dict[str, Trajectory]]) -> None:
+        self._plans = plans
+        self._seen: list[dict[str, Trajectory]] = []
+        self._error: FoldcellError | None = None
+        self._done = False
+
+    def __iter__(self) -> Iterator[dict[str, Trajectory]]:
+        k = 0
+        while True:
+            if k < len(self._seen):
+                yield self._seen[k]
+                k += 1
+                continue
+            if self._error is not None:
+                raise self._error
+            if self._done:
+                return
+            try:
+                self._seen.append(next(self._plans))
+            except StopIteration:
+                self._done = True
+            except (PlanningFailed, IkFailed) as exc:
+                self._error = exc
 
 
 @dataclass(frozen=True)
@@ -319,8 +348,13 @@ class FoldStage:
             return _Motion(list(parts), {parts[0].arm: next(self._part_plans(ctx, parts[0]))})
         first, second = parts
         error: FoldcellError | None = None
+        # The second arm's plans do not depend on the first arm's orientation (each is
+        # planned around the other arm where it stands), so they are planned once and
+        # replayed for each of the first arm's: re-planning them was most of the planning
+        # time of a pants job (measured: 63 part plans for 4 folds).
+        seconds = _Replay(self._part_plans(ctx, second))
         for plans in itertools.islice(self._part_plans(ctx, first), PAIRED_ORIENTATIONS):
-            for other in self._part_plans(ctx, second):
+            for other in seconds:
                 motion = _Motion(list(parts), {first.arm: plans, second.arm: other})
                 try:
                     for step in ("fold", "retreat"):

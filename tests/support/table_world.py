@@ -72,6 +72,9 @@ class TableWorld(Camera, Planner, ArmGroup):
         self.slide_m = (0.0, 0.0)  # how far the whole cloth slides (x, y) in each fold
         self.rest_blocked = 0  # ways to rest refused (the other arm in the way) before any plans
         self.rest_plans: list[str] = []  # the arms whose ways to rest were planned, in order
+        # (folds made by then, arm) of every way planned to a grasp, in order
+        self.grasp_plans: list[tuple[int, str]] = []
+        self.together_refused = 0  # how many checks of arms moving together find them meeting
         self._carried: dict[str, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
 
     # -- Camera ---------------------------------------------------------------------------------
@@ -110,6 +113,8 @@ class TableWorld(Camera, Planner, ArmGroup):
                 self.rest_blocked -= 1
                 raise PlanningFailed(f"no collision-free IK solution for {arm} (scripted)")
             self.rest_plans.append(arm)
+        else:
+            self.grasp_plans.append((self.folds_made, arm))
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
@@ -120,7 +125,10 @@ class TableWorld(Camera, Planner, ArmGroup):
         return self._trajectory(arm, waypoints)
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
-        pass  # the table world's arms are points: they never meet
+        # The table world's arms are points: they meet only when a test says so.
+        if self.together_refused > 0 and len(trajectories) > 1:
+            self.together_refused -= 1
+            raise PlanningFailed("the left and right arms would meet (scripted)")
 
     # -- ArmGroup and the physics of folding -----------------------------------------------
 

@@ -14,6 +14,7 @@ from domain.garments import GarmentCategory
 from domain.jobs import Job, Scenario, Stage
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
+from domain.planning.fold_motion import ORIENTATIONS, TILTS_RAD
 from state_machine.context import StageContext, StageSettings
 from state_machine.stages.fold import FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
@@ -179,3 +180,17 @@ def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception)
     assert run.world.folds_made == 0
     # The only motion is the arms' way back to rest, planned (not Cartesian).
     assert all(a.count("close_gripper") == 0 for a in run.arms.values())
+
+
+def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
+        perception) -> None:
+    # Every pairing with the first arm's first orientation meets (all the second arm's
+    # orientations), then four more with its second: the pair after those is kept.
+    run = Run(perception)
+    orientations = ORIENTATIONS * len(TILTS_RAD)
+    run.world.together_refused = orientations + 4
+    assert run.attempt().kind is OutcomeKind.SUCCESS
+    first_fold = [arm for folds, arm in run.world.grasp_plans if folds == 0]
+    counts = {arm: first_fold.count(arm) for arm in set(first_fold)}
+    # The second arm's orientations were planned once each, not again for the first's second.
+    assert sorted(counts.values()) == [2, orientations]
