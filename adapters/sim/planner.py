@@ -73,8 +73,10 @@ class SimPlanner(Planner):
         self.joint_speed = joint_speed_rad_s
         self.plan_time_s = plan_time_s
         self._rng = np.random.default_rng(seed)
+        self._seed = seed
 
     def connect(self) -> SimPlanner:
+        _seed_ompl(self._seed)
         self.shadow.connect()
         cid = self.shadow.cid
         body = next(iter(self.shadow.arms.values()))
@@ -301,6 +303,21 @@ class SimPlanner(Planner):
         path.interpolate(steps)
         return np.array([[path.getState(k)[i] for i in range(7)]
                          for k in range(path.getStateCount())])
+
+
+_ompl_seeded: list[int] = []
+
+
+def _seed_ompl(seed: int) -> None:
+    """Seed OMPL's random numbers once per process (it takes a seed only before it first
+    draws), so that a run's RRT-Connect paths repeat from one run to the next (unless a
+    search runs into its time limit, which depends on the machine's load)."""
+    if _ompl_seeded:
+        return
+    from ompl import util as ou
+
+    ou.RNG.setSeed(seed + 1)  # OMPL wants a positive seed
+    _ompl_seeded.append(seed)
 
 
 def _touching(points: Sequence[Any], penetration_m: float = 0.0) -> bool:
