@@ -92,11 +92,7 @@ class SimArm(Arm):
         try:
             for k in range(steps + SETTLE_STEPS):
                 if self._stop.is_set():
-                    self._hold(cid, body)
-                    return Execution(completed=False, stopped=True,
-                                     duration_s=time.perf_counter() - started,
-                                     message="stopped", max_tracking_error_rad=worst,
-                                     collisions=tuple(sorted(touched)))
+                    return self._stopped(started, worst, touched)
                 t = t0 + min(k + 1, steps) * dt
                 target = np.array([np.interp(t, trajectory.times, trajectory.positions[:, j])
                                    for j in range(len(JOINT_NAMES))])
@@ -110,11 +106,7 @@ class SimArm(Arm):
             last = trajectory.positions[-1]
             for _ in range(MAX_SETTLE_STEPS):
                 if self._stop.is_set():
-                    self._hold(cid, body)
-                    return Execution(completed=False, stopped=True,
-                                     duration_s=time.perf_counter() - started,
-                                     message="stopped", max_tracking_error_rad=worst,
-                                     collisions=tuple(sorted(touched)))
+                    return self._stopped(started, worst, touched)
                 if np.max(np.abs(self._joints(cid, body) - last)) <= tol:
                     break
                 self.world.step()
@@ -127,6 +119,13 @@ class SimArm(Arm):
             completed=final <= tol, duration_s=time.perf_counter() - started,
             message="" if final <= tol else f"final tracking error {final:.3f} rad",
             max_tracking_error_rad=worst, collisions=tuple(sorted(touched)))
+
+    def _stopped(self, started: float, worst: float, touched: set[str]) -> Execution:
+        """Hold the arm where a stop found it; the stopped motion's execution."""
+        self._hold(self.world.cid, self.body)
+        return Execution(completed=False, stopped=True, duration_s=time.perf_counter() - started,
+                         message="stopped", max_tracking_error_rad=worst,
+                         collisions=tuple(sorted(touched)))
 
     def _hold(self, cid: int, body: int) -> None:
         """Command the present joint angles, so the arm stays where the stop found it."""
