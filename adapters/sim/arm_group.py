@@ -48,15 +48,22 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
     touched: dict[str, set[str]] = {n: set() for n in trajectories}
     started = time.perf_counter()
     stopped = False
+
+    def halted() -> bool:
+        """Whether a stop was asked of either arm; one arm stopped stops both (they hold one
+        cloth between them), each held where it is."""
+        if not any(arms[n].stop_requested for n in trajectories):
+            return False
+        for n in trajectories:
+            arms[n].hold()
+        return True
+
     with contextlib.ExitStack() as moving:
         moving.callback(world.command_done)
         for name in trajectories:
             moving.enter_context(arms[name].motion())
         for k in range(steps + SETTLE_STEPS):
-            if any(arms[n].stop_requested for n in trajectories):
-                # One arm stopped stops both: they hold one cloth between them.
-                for n in trajectories:
-                    arms[n].hold()
+            if halted():
                 stopped = True
                 break
             s = min(k + 1, steps) / steps
@@ -75,9 +82,7 @@ def execute_together(world: SimWorld, arms: Mapping[str, SimArm],
                     touched[name] |= arms[name].contacts()
         tol = world.config.tracking_tolerance_rad
         for k in range(0 if stopped else MAX_SETTLE_STEPS):
-            if any(arms[n].stop_requested for n in trajectories):
-                for n in trajectories:
-                    arms[n].hold()
+            if halted():
                 stopped = True
                 break
             if all(np.max(np.abs(_joints(world, n) - t.positions[-1])) <= tol

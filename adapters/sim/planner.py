@@ -170,7 +170,7 @@ class SimPlanner(Planner):
             for a, b in itertools.combinations(names, 2):
                 near = p.getClosestPoints(self.shadow.arms[a], self.shadow.arms[b], clearance,
                                           physicsClientId=cid)
-                if _touching(near, START_PENETRATION_M) if near_start else near:
+                if _touching(near, START_PENETRATION_M if near_start else 0.0):
                     self._sync()
                     raise PlanningFailed(f"the {a} and {b} arms would meet {s:.0%} of the "
                                          "way along their paths together")
@@ -244,7 +244,7 @@ class SimPlanner(Planner):
             if other_name == arm:
                 continue
             near = p.getClosestPoints(body, other, clearance_m, physicsClientId=cid)
-            if near if clearance_m > 0.0 else _touching(near, penetration_m):
+            if _touching(near, penetration_m if clearance_m <= 0.0 else 0.0):
                 return False
         return True
 

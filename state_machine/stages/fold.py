@@ -350,8 +350,8 @@ class FoldStage:
         error: FoldcellError | None = None
         # The second arm's plans do not depend on the first arm's orientation (each is
         # planned around the other arm where it stands), so they are planned once and
-        # replayed for each of the first arm's: re-planning them was most of the planning
-        # time of a pants job (measured: 63 part plans for 4 folds).
+        # replayed for each of the first arm's (a profiled pants job had made 63 part plans
+        # for its 4 folds, re-planning them).
         seconds = _Replay(self._part_plans(ctx, second))
         for plans in itertools.islice(self._part_plans(ctx, first), PAIRED_ORIENTATIONS):
             for other in seconds:

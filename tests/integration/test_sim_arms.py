@@ -16,7 +16,7 @@ from adapters.sim.planner import START_PENETRATION_M, SimPlanner
 from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
 from domain.errors import IkFailed, PlanningFailed
 from domain.geometry import Pose
-from domain.motion import Trajectory
+from domain.motion import Execution, Trajectory
 
 DOWN = GRIPPER_DOWN
 
@@ -140,12 +140,15 @@ def test_two_arms_whose_paths_cross_are_refused_before_they_move(cell):
     planner.check_together({"left": meet["left"]})  # one arm alone meets nobody
 
 
-def test_an_arm_pressed_into_the_table_reports_the_touch(cell):
-    world, planner = cell
+def _pressed_into_the_table(world: SimWorld, planner: SimPlanner, depth_m: float) -> Execution:
+    """The right tool brought over the table, then driven ``depth_m`` into it."""
     arm = SimArm(world, "right")
     assert arm.execute(planner.plan("right", Pose((0.2, 0.05, 0.10), DOWN))).completed
-    into = planner.cartesian("right", [Pose((0.2, 0.05, -0.03), DOWN)])
-    result = arm.execute(into)
+    return arm.execute(planner.cartesian("right", [Pose((0.2, 0.05, -depth_m), DOWN)]))
+
+
+def test_an_arm_pressed_into_the_table_reports_the_touch(cell):
+    result = _pressed_into_the_table(*cell, 0.03)
     assert "table" in result.collisions
 
 
@@ -172,12 +175,8 @@ def test_an_arm_that_arrives_late_is_waited_for_not_failed(cell):
 
 
 def test_an_arm_that_cannot_reach_its_last_point_still_fails(cell):
-    world, planner = cell
-    arm = SimArm(world, "right")
-    assert arm.execute(planner.plan("right", Pose((0.2, 0.05, 0.10), DOWN))).completed
     # 10 cm into the table: the table holds the tool up however long the arm is waited for.
-    into = planner.cartesian("right", [Pose((0.2, 0.05, -0.10), DOWN)])
-    result = arm.execute(into)
+    result = _pressed_into_the_table(*cell, 0.10)
     assert not result.completed
     assert result.message.startswith("final tracking error")
 
