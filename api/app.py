@@ -5,13 +5,14 @@ and the page-size cap in them refers to a closure variable.
 """
 
 import re
-from collections.abc import Mapping
+from collections.abc import AsyncIterator, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, Query, Response
 from fastapi.responses import HTMLResponse, StreamingResponse
+from fastapi.staticfiles import StaticFiles
 from starlette.requests import Request
 
 from api import errors, sse
@@ -25,9 +26,11 @@ from api.schemas import (
     CellStopOut,
     DeviceOut,
     ErrorOut,
+    FsmOut,
     JobCreate,
     JobOut,
     JobPageOut,
+    WhoAmIOut,
 )
 from domain.control import JobControl
 from domain.errors import NotFound
@@ -68,7 +71,8 @@ def create_app(services: ApiServices) -> FastAPI:
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=services.max_body_bytes)
     control, hub = services.control, services.hub
-    viewer = Depends(role_checker(services.tokens, Role.VIEWER))
+    viewer_role = role_checker(services.tokens, Role.VIEWER)
+    viewer = Depends(viewer_role)
     operator = Depends(role_checker(services.tokens, Role.OPERATOR))
 
     @app.get("/healthz", tags=["service"])
@@ -132,14 +136,29 @@ def create_app(services: ApiServices) -> FastAPI:
         after: Annotated[int | None, Query(ge=0)] = None,
     ) -> StreamingResponse:
         control.get(job_id)  # 404 before the stream starts
-        start = after or 0
-        if last_event_id is not None:
-            if not re.fullmatch(r"[0-9]{1,18}", last_event_id.strip()):
-                raise ApiError(422, "validation_error", "Last-Event-ID must be an event id")
-            start = int(last_event_id)
-        return StreamingResponse(
-            sse.stream(request, control, hub, job_id, start), media_type="text/event-stream",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+        return _event_stream(
+            sse.stream(request, control, hub, job_id, _resume_at(last_event_id, after)))
+
+    @app.get("/events", tags=["cell"], dependencies=[viewer],
+             response_class=StreamingResponse)
+    def cell_events(
+        request: Request,
+        last_event_id: Annotated[str | None, Header(max_length=20)] = None,
+        after: Annotated[int | None, Query(ge=0)] = None,
+    ) -> StreamingResponse:
+        """Every event of the cell's jobs and of the cell itself, live (the dashboard's)."""
+        return _event_stream(sse.cell_stream(
+            request, control, hub, _resume_at(last_event_id, after), liveness))
+
+    @app.get("/fsm", tags=["jobs"], dependencies=[viewer])
+    def fsm(state: JobStatus = JobStatus.QUEUED) -> FsmOut:
+        """The job state machine as mermaid text, with ``state`` marked ``s_active``."""
+        return FsmOut(state=state.value, mermaid=control.diagram(state))
+
+    @app.get("/auth/whoami", tags=["service"])
+    def whoami(role: Annotated[Role, Depends(viewer_role)]) -> WhoAmIOut:
+        """The role of the bearer token: the dashboard shows controls to operators only."""
+        return WhoAmIOut(role=role.name.lower())
 
     @app.get("/jobs/{job_id}/artifacts/{path:path}", tags=["jobs"], dependencies=[viewer])
     def artifact(job_id: str, path: str) -> Response:
@@ -148,6 +167,11 @@ def create_app(services: ApiServices) -> FastAPI:
         if path not in refs:
             raise NotFound(f"job {job_id} has no artifact {path!r}")
         return Response(services.artifacts.read(path), media_type=refs[path].media_type)
+
+    def liveness() -> dict[str, object]:
+        return {"worker_alive": services.worker.alive(),
+                "devices": [{"role": d.role, "name": d.name, "alive": d.alive}
+                            for d in services.worker.devices()]}
 
     @app.get("/cell", tags=["cell"], dependencies=[viewer])
     def cell() -> CellOut:
@@ -167,9 +191,28 @@ def create_app(services: ApiServices) -> FastAPI:
         control.resume_cell()
         return CellStopOut(stopped=False, paused_jobs=[])
 
+    static = resources.files("api").joinpath("static")
+    # The dashboard: static files, no build step, nothing from a CDN (api/static/README.md).
+    app.mount("/static", StaticFiles(directory=str(static)), name="static")
+
     @app.get("/", include_in_schema=False)
     def index() -> HTMLResponse:
-        page = resources.files("api").joinpath("static/index.html").read_text()
-        return HTMLResponse(page)
+        return HTMLResponse(static.joinpath("index.html").read_text(),
+                            headers={"Cache-Control": "no-cache"})
 
     return app
+
+
+def _resume_at(last_event_id: str | None, after: int | None) -> int:
+    """Where a stream starts: after ``Last-Event-ID`` if the client sent one (a reconnect),
+    else after ``?after=``, else from the first event."""
+    if last_event_id is None:
+        return after or 0
+    if not re.fullmatch(r"[0-9]{1,18}", last_event_id.strip()):
+        raise ApiError(422, "validation_error", "Last-Event-ID must be an event id")
+    return int(last_event_id)
+
+
+def _event_stream(body: AsyncIterator[str]) -> StreamingResponse:
+    return StreamingResponse(body, media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})

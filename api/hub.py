@@ -9,6 +9,10 @@ from collections import defaultdict
 
 from domain.ports import EventNotifier
 
+CELL_KEY = "*"
+"""The key of the streams that follow the whole cell (``GET /events``): woken by every
+notification, a job's or the cell's own."""
+
 
 class EventHub(EventNotifier):
     """Thread-safe fan-out from ``notify(job_id)`` to the asyncio streams waiting on it."""
@@ -19,10 +23,10 @@ class EventHub(EventNotifier):
             defaultdict(set))
 
     def notify(self, job_id: str | None) -> None:
-        if job_id is None:
-            return  # cell events: nobody streams them yet
         with self._lock:
-            targets = list(self._waiters.get(job_id, ()))
+            targets = list(self._waiters.get(CELL_KEY, ()))
+            if job_id is not None:
+                targets += self._waiters.get(job_id, ())
         for loop, event in targets:
             with contextlib.suppress(RuntimeError):  # that stream's loop has closed
                 loop.call_soon_threadsafe(event.set)

@@ -131,3 +131,12 @@ class ErrorBody(BaseModel):
 
 class ErrorOut(BaseModel):
     error: ErrorBody
+
+
+class FsmOut(BaseModel):
+    state: str
+    mermaid: str
+
+
+class WhoAmIOut(BaseModel):
+    role: str

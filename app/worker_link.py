@@ -63,6 +63,7 @@ class ProcessWorkerLink(WorkerLink):
                 code = self._proc.exitcode if self._proc else None
                 _log.error("worker exited (code %s); restarting in %.0f s", code,
                            RESTART_DELAY_S)
+                self.notifier.notify(None)  # the dashboard shows the worker down
                 time.sleep(RESTART_DELAY_S)
                 conn = self._spawn()
                 continue
@@ -70,7 +71,10 @@ class ProcessWorkerLink(WorkerLink):
             if op == "events":
                 self.notifier.notify(message.get("job_id"))
             elif op == "devices":
-                self._devices = [DeviceInfo(**d) for d in message.get("devices", [])]
+                devices = [DeviceInfo(**d) for d in message.get("devices", [])]
+                if devices != self._devices:
+                    self._devices = devices
+                    self.notifier.notify(None)  # the cell streams send the new liveness
 
     def wake(self) -> None:
         if self._channel:

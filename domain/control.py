@@ -26,6 +26,14 @@ class JobControl(Protocol):
         """The job's events after ``after_id``, oldest first."""
         ...
 
+    def diagram(self, state: JobStatus) -> str:
+        """The job state machine as mermaid text, with ``state`` marked (thesis §4.1)."""
+        ...
+
+    def cell_events_after(self, after_id: int, limit: int = 500) -> list[StoredEvent]:
+        """Every event of this cell (its jobs' and its own) after ``after_id``, oldest first."""
+        ...
+
     def submit(
         self,
         scenario: Scenario,

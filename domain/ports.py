@@ -180,6 +180,11 @@ class JobRepository(Protocol):
         """The job's events with ``id > after_id``, oldest first."""
         ...
 
+    def cell_events_after(self, cell: str, after_id: int, limit: int) -> list[StoredEvent]:
+        """The events of the cell's jobs and of the cell itself (stop, resume) with
+        ``id > after_id``, oldest first: what the dashboard's live views follow."""
+        ...
+
     def holding_jobs(self, cell: str) -> list[Job]:
         """Jobs that own the cell (in a stage, or paused after starting one), oldest first."""
         ...

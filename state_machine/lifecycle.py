@@ -31,6 +31,7 @@ from domain.jobs import (
 )
 from domain.outcomes import StageOutcome
 from domain.ports import Clock, EventNotifier, JobRepository, WorkerLink
+from state_machine.diagram import mermaid
 from state_machine.pipeline import Trigger, apply_trigger
 from state_machine.registry import StageRegistry
 
@@ -87,6 +88,14 @@ class JobLifecycle:
         """The job's events after ``after_id`` (the SSE ``Last-Event-ID``)."""
         self.get(job_id)
         return self.repo.events_after(job_id, after_id, limit)
+
+    def diagram(self, state: JobStatus) -> str:
+        """The pipeline FSM as mermaid text with ``state`` marked (thesis §4.1, Fig. 4.1)."""
+        return mermaid(state)
+
+    def cell_events_after(self, after_id: int, limit: int = 500) -> list[StoredEvent]:
+        """This cell's events after ``after_id`` (the dashboard's ``GET /events``)."""
+        return self.repo.cell_events_after(self.cell, after_id, limit)
 
     def cell_stopped(self) -> bool:
         """Whether the cell is latched in software e-stop."""

@@ -179,6 +179,19 @@ class SqlJobRepository(JobRepository):
             return [StoredEvent(r["id"], r["job_id"], EventType(r["type"]), dict(r["data"]),
                                 r["created_at"]) for r in conn.execute(q).mappings()]
 
+    def cell_events_after(self, cell: str, after_id: int, limit: int) -> list[StoredEvent]:
+        # Across jobs, ids can commit out of order (two jobs' transactions at once), so a
+        # reader resuming after N may miss one that commits later; the per-job stream is
+        # exact, and the dashboard re-reads a job from GET /jobs/{id} on each of its events.
+        ev = t.events
+        of_cell = (t.jobs.c.cell == cell) | (
+            ev.c.job_id.is_(None) & (ev.c.data["cell"].as_string() == cell))
+        q = (select(ev).select_from(ev.outerjoin(t.jobs, t.jobs.c.id == ev.c.job_id))
+             .where(ev.c.id > after_id, of_cell).order_by(ev.c.id).limit(limit))
+        with self._read() as conn:
+            return [StoredEvent(r["id"], r["job_id"], EventType(r["type"]), dict(r["data"]),
+                                r["created_at"]) for r in conn.execute(q).mappings()]
+
     # -- the cell ---------------------------------------------------------------------------
 
     def holding_jobs(self, cell: str) -> list[Job]:

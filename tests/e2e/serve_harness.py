@@ -63,12 +63,15 @@ def free_port() -> int:
         return port
 
 
-def write_config(directory: Path, port: int, *, test_stages: bool = True) -> Path:
+def write_config(directory: Path, port: int, *, test_stages: bool = True,
+                 tokens: dict[str, str] | None = None) -> Path:
     """Write a ``foldcell.toml`` that keeps all state in ``directory``; return its path.
 
     SQLite store, artifacts, the generated operator token and the simulated scene all live
     under ``directory``, the API listens on loopback at ``port``, and the test stage
     handlers are plugged in (unless ``test_stages`` is false: the real stages run).
+    ``tokens`` (token -> role) become ``[[api.tokens]]``; without them the service makes
+    an operator token in its token file.
     """
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / "foldcell.toml"
@@ -87,6 +90,8 @@ def write_config(directory: Path, port: int, *, test_stages: bool = True) -> Pat
         f"scene_file = \"{directory / 'sim_scene.json'}\"\n\n"
         "[stages]\n"
         f"modules = [{modules}]\n"
+        + "".join(f'\n[[api.tokens]]\ntoken = "{t}"\nrole = "{r}"\n'
+                  for t, r in (tokens or {}).items())
     )
     return path
 
@@ -220,8 +225,10 @@ class ServeProcess:
     def pid(self) -> int:
         return self.proc.pid
 
-    def wait_ready(self, token_file: Path, timeout: float = STARTUP_TIMEOUT_S) -> None:
-        """Wait until ``/healthz`` answers with the worker alive and the token is written."""
+    def wait_ready(self, token_file: Path, timeout: float = STARTUP_TIMEOUT_S,
+                   token: str | None = None) -> None:
+        """Wait until ``/healthz`` answers with the worker alive and the token is written
+        (or, with ``token`` given, configured: then no token file is made)."""
         deadline = time.monotonic() + timeout
         last = "no answer yet"
         while time.monotonic() < deadline:
@@ -231,8 +238,8 @@ class ServeProcess:
             try:
                 r = self.client.get("/healthz", timeout=2.0)
                 if r.status_code == 200 and r.json().get("worker_alive") and \
-                        token_file.is_file() and self.worker_pid() is not None:
-                    self.token = token_file.read_text().strip()
+                        (token or token_file.is_file()) and self.worker_pid() is not None:
+                    self.token = token or token_file.read_text().strip()
                     self.client.headers["Authorization"] = f"Bearer {self.token}"
                     return
                 last = f"{r.status_code} {r.text[:200]}"
@@ -357,15 +364,18 @@ class ServiceDir:
     busy: bool = False
     extra_env: dict[str, str] = field(default_factory=dict)
     starts: int = 0
+    operator_token: str | None = None
 
     @classmethod
     def create(cls, directory: Path, *, steps: int, step_s: float, busy: bool = False,
-               extra_env: dict[str, str] | None = None,
-               test_stages: bool = True) -> ServiceDir:
+               extra_env: dict[str, str] | None = None, test_stages: bool = True,
+               tokens: dict[str, str] | None = None) -> ServiceDir:
         """Write the config for a fresh service in ``directory`` (on a free port)."""
         port = free_port()
-        write_config(directory, port, test_stages=test_stages)
-        return cls(directory, port, steps, step_s, busy, dict(extra_env or {}))
+        write_config(directory, port, test_stages=test_stages, tokens=tokens)
+        operator = next((t for t, r in (tokens or {}).items() if r == "operator"), None)
+        return cls(directory, port, steps, step_s, busy, dict(extra_env or {}),
+                   operator_token=operator)
 
     @property
     def config(self) -> Path:
@@ -398,7 +408,7 @@ class ServiceDir:
                 start_new_session=True)
         server = ServeProcess(proc, f"http://127.0.0.1:{self.port}", output)
         try:
-            server.wait_ready(self.token_file, timeout)
+            server.wait_ready(self.token_file, timeout, self.operator_token)
         except BaseException:
             server.kill_group()
             raise

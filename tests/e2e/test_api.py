@@ -67,6 +67,8 @@ ROUTES = [
     ("POST", "/cell/stop", True, 200),
     ("POST", "/cell/resume", True, 200),
     ("GET", "/metrics", False, 200),
+    ("GET", "/fsm", False, 200),
+    ("GET", "/auth/whoami", False, 200),
 ]
 
 

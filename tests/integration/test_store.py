@@ -150,6 +150,22 @@ def test_events_have_increasing_ids_and_resume_after_any_id(engine):
     assert repo.events_after("job0001", ids[-1], 100) == []
 
 
+def test_a_cells_events_are_its_jobs_and_its_own_and_no_other_cells(engine):
+    repo = SqlJobRepository(engine)
+    repo.add(make_job(1), submitted(), None)
+    repo.add(make_job(2, cell="cell-2"), submitted(), None)
+    repo.set_cell_stopped("cell-1", True, [NewEvent(EventType.CELL, {"cell": "cell-1"})])
+    repo.set_cell_stopped("cell-2", True, [NewEvent(EventType.CELL, {"cell": "cell-2"})])
+    repo.append_events("job0001", [NewEvent(EventType.PROGRESS, {"fraction": 0.5})])
+
+    seen = repo.cell_events_after("cell-1", 0, 100)
+    assert [(e.job_id, e.type) for e in seen] == [
+        ("job0001", EventType.JOB), (None, EventType.CELL), ("job0001", EventType.PROGRESS)]
+    assert [e.id for e in repo.cell_events_after("cell-1", seen[0].id, 100)] == [
+        e.id for e in seen[1:]]
+    assert [e.job_id for e in repo.cell_events_after("cell-2", 0, 100)] == ["job0002", None]
+
+
 def test_the_queue_is_first_come_first_served_per_cell_and_a_started_job_holds_it(engine):
     repo = SqlJobRepository(engine)
     for n, cell in [(3, "cell-1"), (1, "cell-1"), (2, "cell-2")]:

@@ -103,6 +103,14 @@ class MemoryJobRepository(JobRepository):
     def events_after(self, job_id: str, after_id: int, limit: int) -> list[StoredEvent]:
         return [e for e in self.events if e.job_id == job_id and e.id > after_id][:limit]
 
+    def cell_events_after(self, cell: str, after_id: int, limit: int) -> list[StoredEvent]:
+        def of_cell(e: StoredEvent) -> bool:
+            if e.job_id is None:
+                return e.data.get("cell") == cell
+            return e.job_id in self.jobs and self.jobs[e.job_id].cell == cell
+
+        return [e for e in self.events if e.id > after_id and of_cell(e)][:limit]
+
     def holding_jobs(self, cell: str) -> list[Job]:
         return sorted((j.copy() for j in self.jobs.values() if j.cell == cell and j.holds_cell),
                       key=lambda j: j.queued_at)
