@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import AsyncIterator, Callable
-from typing import Any
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, Literal
 
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
@@ -34,27 +34,31 @@ def format_event(e: StoredEvent) -> str:
     return f"id: {e.id}\nevent: {e.type.value}\ndata: {json.dumps(payload)}\n\n"
 
 
-async def stream(
-    request: Request, control: JobControl, hub: EventHub, job_id: str, after: int
-) -> AsyncIterator[str]:
-    woken = hub.subscribe(job_id)  # before the first read, so no notification is missed
+Idle = Callable[[int], Awaitable[tuple[str | None, Literal["wait", "again", "end"]]]]
+"""What a stream does once the store has nothing after the last id sent: the text to send
+(or None), then wait for a notification, read again at once, or end."""
+
+
+async def _follow(request: Request, hub: EventHub, key: str, after: int,
+                  read: Callable[[int], list[StoredEvent]], idle: Idle) -> AsyncIterator[str]:
+    woken = hub.subscribe(key)  # before the first read, so no notification is missed
     try:
         yield "retry: 2000\n\n"
         last = after
         while True:
             woken.clear()
-            batch = await run_in_threadpool(control.events_after, job_id, last, BATCH)
+            batch = await run_in_threadpool(read, last)
             for e in batch:
                 yield format_event(e)
                 last = e.id
             if len(batch) == BATCH:
                 continue
-            job = await run_in_threadpool(control.get, job_id)
-            if job.status in TERMINAL_STATES:
-                rest = await run_in_threadpool(control.events_after, job_id, last, BATCH)
-                if not rest:
-                    yield f"event: end\ndata: {json.dumps({'status': job.status.value})}\n\n"
-                    return
+            text, then = await idle(last)
+            if text:
+                yield text
+            if then == "end":
+                return
+            if then == "again":
                 continue
             if await request.is_disconnected():
                 return
@@ -63,36 +67,41 @@ async def stream(
             except TimeoutError:
                 yield ": keepalive\n\n"
     finally:
-        hub.unsubscribe(job_id, woken)
+        hub.unsubscribe(key, woken)
 
 
-async def cell_stream(
+def stream(
+    request: Request, control: JobControl, hub: EventHub, job_id: str, after: int
+) -> AsyncIterator[str]:
+    """One job's events after ``after``; ends once the job is done or cancelled and all of
+    its events have been sent."""
+
+    async def idle(last: int) -> tuple[str | None, Literal["wait", "again", "end"]]:
+        job = await run_in_threadpool(control.get, job_id)
+        if job.status not in TERMINAL_STATES:
+            return None, "wait"
+        if await run_in_threadpool(control.events_after, job_id, last, 1):
+            return None, "again"  # committed just before it ended
+        return f"event: end\ndata: {json.dumps({'status': job.status.value})}\n\n", "end"
+
+    return _follow(request, hub, job_id, after,
+                   lambda last: control.events_after(job_id, last, BATCH), idle)
+
+
+def cell_stream(
     request: Request, control: JobControl, hub: EventHub, after: int,
     liveness: Callable[[], dict[str, Any]],
 ) -> AsyncIterator[str]:
-    woken = hub.subscribe(CELL_KEY)
-    try:
-        yield "retry: 2000\n\n"
-        last = after
-        sent: dict[str, Any] | None = None
-        while True:
-            woken.clear()
-            now = liveness()
-            if now != sent:
-                sent = now
-                body = json.dumps({"type": "devices", "data": now})
-                yield f"event: devices\ndata: {body}\n\n"
-            batch = await run_in_threadpool(control.cell_events_after, last, BATCH)
-            for e in batch:
-                yield format_event(e)
-                last = e.id
-            if len(batch) == BATCH:
-                continue
-            if await request.is_disconnected():
-                return
-            try:
-                await asyncio.wait_for(woken.wait(), KEEPALIVE_S)
-            except TimeoutError:
-                yield ": keepalive\n\n"
-    finally:
-        hub.unsubscribe(CELL_KEY, woken)
+    """The cell's events after ``after``, and its liveness whenever it changes; never ends."""
+    sent: list[dict[str, Any]] = []
+
+    async def idle(last: int) -> tuple[str | None, Literal["wait", "again", "end"]]:
+        now = liveness()
+        if sent and sent[0] == now:
+            return None, "wait"
+        sent[:] = [now]
+        return f"event: devices\ndata: {json.dumps({'type': 'devices', 'data': now})}\n\n", \
+            "wait"
+
+    return _follow(request, hub, CELL_KEY, after,
+                   lambda last: control.cell_events_after(last, BATCH), idle)

@@ -12,6 +12,7 @@ Screenshots of the job view and the jobs view go to ``test-artifacts/``.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -140,6 +141,21 @@ def cancel_quietly(server: ServeProcess, job_id: str) -> None:
     server.client.post(f"/jobs/{job_id}/cancel")
 
 
+@contextlib.contextmanager
+def operator_watching_a_running_job(server: ServeProcess, page: Any) -> Iterator[str]:
+    """The job view of a running job, open for an operator; the job's id. Afterwards the
+    cell is resumed and the job cancelled, whatever the test did."""
+    job = running_job(server)
+    try:
+        sign_in(page, server, OPERATOR)
+        page.goto(f"{server.base_url}/#/jobs/{job['id']}")
+        playwright_api.expect(page.locator('.pipeline li[data-stage="fold"]')).to_have_attribute(
+            "data-status", "running")
+        yield str(job["id"])
+    finally:
+        cancel_quietly(server, job["id"])
+
+
 def test_an_operator_starts_a_towel_job_and_watches_it_fold(folding, page) -> None:
     expect = playwright_api.expect
     sign_in(page, folding, OPERATOR)
@@ -216,27 +232,17 @@ def test_a_viewer_sees_no_controls_and_a_forced_call_is_refused(steady, page) ->
 
 def test_an_operator_cancels_a_running_job_from_the_page(steady, page) -> None:
     expect = playwright_api.expect
-    job = running_job(steady)
-    try:
-        sign_in(page, steady, OPERATOR)
-        page.goto(f"{steady.base_url}/#/jobs/{job['id']}")
-        expect(page.locator('.pipeline li[data-stage="fold"]')).to_have_attribute(
-            "data-status", "running")
+    with operator_watching_a_running_job(steady, page) as job_id:
         page.get_by_role("button", name="Cancel", exact=True).click()
         expect(page.locator("#job-status")).to_have_attribute(
             "data-status", "cancelled", timeout=CANCEL_SHOWN_MS)
-        assert steady.job(job["id"])["status"] == "cancelled"
+        assert steady.job(job_id)["status"] == "cancelled"
         expect(page.get_by_role("button", name="Cancel", exact=True)).to_have_count(0)
-    finally:
-        cancel_quietly(steady, job["id"])
 
 
 def test_stopping_the_cell_from_the_page_pauses_the_running_job(steady, page) -> None:
     expect = playwright_api.expect
-    job = running_job(steady)
-    try:
-        sign_in(page, steady, OPERATOR)
-        page.goto(f"{steady.base_url}/#/jobs/{job['id']}")
+    with operator_watching_a_running_job(steady, page) as job_id:
         expect(page.locator("#job-status")).to_have_attribute("data-status", "fold")
 
         page.get_by_role("button", name="Stop the cell").click()
@@ -251,7 +257,7 @@ def test_stopping_the_cell_from_the_page_pauses_the_running_job(steady, page) ->
         expect(page.locator("#cell-stopped")).to_be_visible()
         expect(page.locator("#cell-state")).to_have_text("stopped")
         expect(page.locator("#job-status")).to_have_attribute("data-status", "paused")
-        stored = steady.job(job["id"])
+        stored = steady.job(job_id)
         assert stored["status"] == "paused"
         assert stored["pause_reason"] == "stop"
 
@@ -260,8 +266,6 @@ def test_stopping_the_cell_from_the_page_pauses_the_running_job(steady, page) ->
         expect(page.locator("#job-status")).to_have_attribute("data-status", "paused")
         page.get_by_role("button", name="Resume", exact=True).click()
         expect(page.locator("#job-status")).to_have_attribute("data-status", "fold")
-    finally:
-        cancel_quietly(steady, job["id"])
 
 
 UNLABELLED = """() => [...document.querySelectorAll("input, select, button, textarea")]

@@ -106,12 +106,13 @@ def test_the_cell_stream_carries_every_job_and_the_cell_in_order_and_resumes(
         live = reader.read(until=lambda e: _job_of(e) == second and e.event == "job"
                            and e.payload["data"]["status"] == "done")
 
-    # First what is alive now (not stored, so without an id), then the stored events.
-    assert seen[0].event == "devices"
-    assert seen[0].id is None
+    # The stored events, then what is alive now (not stored, so without an id), once.
+    reports = [e for e in seen + live if e.event == "devices"]
+    assert len(reports) == 1
+    assert reports[0].id is None
     cell = service.get("/cell").json()
-    assert seen[0].payload["data"] == {"worker_alive": cell["worker_alive"],
-                                       "devices": cell["devices"]}
+    assert reports[0].payload["data"] == {"worker_alive": cell["worker_alive"],
+                                          "devices": cell["devices"]}
     stored = _stored(seen)
     assert {_job_of(e) for e in stored} == {first, None}
     assert [e.payload["data"]["stopped"] for e in stored if e.event == "cell"] == [True, False]
