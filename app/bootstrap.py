@@ -19,6 +19,8 @@ from adapters.storage.engine import make_engine
 from adapters.storage.migrate import upgrade
 from adapters.storage.repository import SqlJobRepository
 from adapters.system_clock import SystemClock
+from adapters.zenoh.cell import ZenohCell
+from adapters.zenoh.session import ZenohOptions
 from api.auth import Role
 from app.settings import MIN_TOKEN_LENGTH, ConfigError, Settings
 from domain.cell import Cell
@@ -98,18 +100,36 @@ def sim_cell(settings: Settings, *, keep_scene: bool = False) -> SimCell:
                    scene_file=settings.sim.scene_file if keep else None)
 
 
-def build_cell(settings: Settings) -> OpenCell:
-    """The devices of the configured adapter set, opened.
+def zenoh_options(settings: Settings) -> ZenohOptions:
+    z = settings.zenoh
+    return ZenohOptions(
+        mode=z.mode, listen=tuple(z.listen), connect=tuple(z.connect), scouting=z.scouting,
+        shared_memory=z.shared_memory, prefix=z.prefix, lease_ms=z.lease_ms, user=z.user,
+        password=z.password.get_secret_value() if z.password is not None else None,
+        dictionary_file=str(z.dictionary_file) if z.dictionary_file else None,
+        tls_root_ca=str(z.tls_root_ca) if z.tls_root_ca else None,
+        tls_certificate=str(z.tls_certificate) if z.tls_certificate else None,
+        tls_private_key=str(z.tls_private_key) if z.tls_private_key else None,
+        config=dict(z.config))
 
-    The Zenoh devices arrive with their own issue; until then a ``zenoh`` cell has no devices,
-    says so in ``GET /cell``, and a stage that reaches for one gets ``DeviceUnavailable``.
-    """
+
+def build_cell(settings: Settings) -> OpenCell:
+    """The devices of the configured adapter set, opened: the simulated cell in this
+    process, or the devices reached over Zenoh (which may come and go: each says whether
+    it is alive, and one that does not answer raises ``DeviceUnavailable``)."""
     if settings.cell.adapters == "sim":
         sim = sim_cell(settings, keep_scene=True).connect()
         return OpenCell(sim.cell(), sim.close)
-    why = "the Zenoh device adapters are not implemented yet"
-    return OpenCell(Cell(name=settings.cell.name, adapters=settings.cell.adapters,
-                         unavailable=why), lambda: None)
+    zenoh = zenoh_cell(settings)
+    return OpenCell(zenoh.cell, zenoh.close)
+
+
+def zenoh_cell(settings: Settings) -> ZenohCell:
+    """The cell of ``[zenoh]``'s devices, its session open; waits briefly for their tokens
+    so a worker that starts with the devices up sees them at once."""
+    options = zenoh_options(settings)
+    return ZenohCell.open(options, settings.cell.name, cameras=settings.zenoh.cameras,
+                          arms=settings.zenoh.arms)
 
 
 def build_lifecycle(

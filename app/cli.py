@@ -86,6 +86,16 @@ def serve(config: ConfigOpt = None) -> None:
     run_server(settings, console)
 
 
+@cli.command("device-server")
+def device_server(config: ConfigOpt = None) -> None:
+    """Serve the simulated cell's devices over Zenoh, for a service whose config says
+    ``[cell] adapters = "zenoh"`` (README "Devices over Zenoh")."""
+    settings = _settings(config)
+    from app.device_server import serve_devices
+
+    serve_devices(settings, console)
+
+
 @config_cli.command("show")
 def config_show(config: ConfigOpt = None) -> None:
     """Print the effective configuration (file + environment), tokens masked."""

@@ -133,6 +133,52 @@ class PerceptionSettings(_Section):
         return v
 
 
+class ZenohSettings(_Section):
+    """The Zenoh session of a real cell (``cell.adapters = "zenoh"``) and of
+    ``foldcell device-server`` (README "Devices over Zenoh")."""
+
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list)
+    scouting: bool = False  # multicast scouting; off so a cell finds only what it is told
+    shared_memory: bool = True
+    prefix: str = Field("foldcell", pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
+    # A peer that stops answering without closing its connection is dropped after this.
+    lease_ms: int = Field(2000, ge=200, le=60_000)
+    # Passed through to Zenoh's own configuration: user/password authentication (this
+    # session's credentials; a listening session checks others' against dictionary_file,
+    # lines of user:password) and the PEM files of tls/ endpoints.
+    user: str | None = None
+    password: SecretStr | None = None
+    dictionary_file: Path | None = None
+    tls_root_ca: Path | None = None
+    tls_certificate: Path | None = None
+    tls_private_key: Path | None = None
+    # Any other key of Zenoh's configuration, by its path.
+    config: dict[str, Any] = Field(default_factory=dict)
+    # The devices the service expects of the cell (the simulated cell's names).
+    cameras: list[str] = Field(default_factory=lambda: ["top", "hanging", "left-wrist",
+                                                        "right-wrist"])
+    arms: list[str] = Field(default_factory=lambda: ["left", "right"])
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for endpoint in v:
+            proto, sep, address = endpoint.partition("/")
+            if not sep or not address or proto not in ("tcp", "udp", "tls", "quic", "ws",
+                                                        "unixsock-stream"):
+                raise ValueError(f"{endpoint!r} is not a Zenoh endpoint (e.g. tcp/host:7447)")
+        return v
+
+    @field_validator("dictionary_file", "tls_root_ca", "tls_certificate", "tls_private_key")
+    @classmethod
+    def _zenoh_file_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"no file at {v}")
+        return v
+
+
 class StageSettingsModel(_Section):
     max_attempts: int = Field(3, ge=1, le=20)
 
@@ -166,6 +212,7 @@ class Settings(BaseSettings):
     stages: StagesSettings = StagesSettings()
     sim: SimSettings = SimSettings()
     perception: PerceptionSettings = PerceptionSettings()
+    zenoh: ZenohSettings = ZenohSettings()
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
 
@@ -267,4 +314,6 @@ def masked(settings: Settings) -> dict[str, Any]:
     if url.password:
         data["store"]["url"] = url.set(password="********").render_as_string(  # noqa: S106
             hide_password=False)
+    if settings.zenoh.password is not None:
+        data["zenoh"]["password"] = "********"  # noqa: S105  (the mask, not a secret)
     return data

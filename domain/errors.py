@@ -58,9 +58,16 @@ class CellStopped(FoldcellError):
 
 
 class DeviceUnavailable(FoldcellError):
-    """A camera, arm or planner that does not answer, or is not built yet."""
+    """A camera, arm or planner that does not answer, or is not built yet.
+
+    ``device`` names it (e.g. ``arm left``) where it is known.
+    """
 
     code = "device_unavailable"
+
+    def __init__(self, message: str, *, device: str | None = None) -> None:
+        super().__init__(message)
+        self.device = device
 
 
 class PlanningFailed(FoldcellError):

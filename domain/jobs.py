@@ -101,10 +101,12 @@ class StageStatus(StrEnum):
 
 
 class PauseReason(StrEnum):
-    """Why a job is paused: an operator asked, or the cell was stopped (software e-stop)."""
+    """Why a job is paused: an operator asked, the cell was stopped (software e-stop), or a
+    device stopped answering mid-stage (resume re-runs the stage from fresh perception)."""
 
     OPERATOR = "operator"
     STOP = "stop"
+    DEVICE = "device"
 
 
 @dataclass(frozen=True)

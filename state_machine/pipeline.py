@@ -49,6 +49,7 @@ class Trigger(StrEnum):
     CANCEL = "cancel"  # abandon the job; the arms are stopped
     STOP = "stop"  # software e-stop: the job holding the cell pauses, its stage in doubt
     INTERRUPT = "interrupt"  # the running stage was cut off (crash, e-stop): in doubt
+    LOSE_DEVICE = "lose_device"  # a device stopped answering: paused, the stage in doubt
 
 
 _STAGES = [stage_state(s) for s in PIPELINE]
@@ -95,6 +96,9 @@ class _Model:
     def interrupt(self) -> bool:
         raise NotImplementedError
 
+    def lose_device(self) -> bool:
+        raise NotImplementedError
+
 
 def _targets(dest: JobStatus) -> Callable[[Any], bool]:
     def check(event: Any) -> bool:
@@ -138,6 +142,7 @@ def _transitions() -> list[dict[str, Any]]:
               "source": [JobStatus.QUEUED, *_STAGES, JobStatus.PAUSED, JobStatus.FAILED],
               "dest": JobStatus.CANCELLED})
     t.append({"trigger": "stop", "source": _STAGES, "dest": JobStatus.PAUSED})
+    t.append({"trigger": "lose_device", "source": _STAGES, "dest": JobStatus.PAUSED})
     t.append({"trigger": "stop", "source": JobStatus.PAUSED, "dest": None,
               "conditions": [_paused_in_stage]})
     return t
@@ -307,6 +312,14 @@ def _effects(
         job.failure_code = job.failure_message = None
         job.finished_at = None
         job.queued_at = now
+    elif trigger is Trigger.LOSE_DEVICE:
+        rec = job.stages[current] if current else None
+        touch(StageStatus.IN_DOUBT, interruptions=(rec.interruptions if rec else 0) + 1,
+              ended_at=now,
+              outcome_code=(outcome.code if outcome else None) or code or "device_unavailable",
+              message=(outcome.message if outcome else "") or message
+              or "a device stopped answering", measurements=measurements)
+        job.paused_from, job.pause_reason = source, PauseReason.DEVICE
     elif trigger is Trigger.PAUSE:
         job.paused_from, job.pause_reason = source, PauseReason.OPERATOR
     elif trigger is Trigger.STOP:

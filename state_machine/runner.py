@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from domain.cell import ESTOP, Cell
-from domain.errors import FoldcellError, IllegalTransition
+from domain.errors import DeviceUnavailable, FoldcellError, IllegalTransition
 from domain.jobs import (
     STAGE_STATES,
     ArtifactRef,
@@ -136,6 +136,17 @@ class JobRunner:
             _log.warning("job %s: %s interrupted: %s", job_id, stage.value, exc)
             self._commit(job_id, Trigger.INTERRUPT, message=str(exc))
             return None  # the worker loop decides when it runs again (latch, pause)
+        except DeviceUnavailable as exc:
+            # A device that stops answering mid-stage pauses the job: another attempt now
+            # would reach for it again. The arms that still answer are stopped; no motion
+            # is commanded until an operator resumes, and the stage then re-runs from
+            # fresh perception (it is in doubt).
+            self.cell.stop_all()
+            device = exc.device or "a device"
+            _log.error("job %s: %s lost %s: %s", job_id, stage.value, device, exc.message)
+            self._commit(job_id, Trigger.LOSE_DEVICE, outcome=StageOutcome.retry(
+                exc.code, exc.message, {"device": device}))
+            return None
         if outcome.kind is OutcomeKind.SUCCESS:
             return self._commit(job_id, Trigger.ADVANCE, outcome=outcome)
         # Attempts cut off by a crash or an e-stop do not count against the retry bound.
@@ -157,7 +168,7 @@ class JobRunner:
         try:
             self._prepare_scene(ctx)
             return self.registry.handler(stage).run(ctx)
-        except (JobCancelled, StageInterrupted):
+        except (JobCancelled, StageInterrupted, DeviceUnavailable):
             raise
         except FoldcellError as exc:
             # A device or perception error is worth another attempt from fresh perception.
