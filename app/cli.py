@@ -17,6 +17,7 @@ from rich.text import Text
 from app.client import ClientError, FoldcellClient
 from app.perception_cli import background_cli, eval_cli, models_cli, perceive_cli
 from app.settings import ConfigError, Settings, load_settings, masked
+from domain.errors import FoldcellError
 
 if TYPE_CHECKING:
     from app.job_eval import EvalReport
@@ -93,7 +94,13 @@ def device_server(config: ConfigOpt = None) -> None:
     settings = _settings(config)
     from app.device_server import serve_devices
 
-    serve_devices(settings, console)
+    try:
+        serve_devices(settings, console)
+    except ConfigError:
+        raise
+    except FoldcellError as exc:  # e.g. the Zenoh session cannot listen where it is told
+        _error(exc.code, exc.message)
+        raise typer.Exit(1) from None
 
 
 @config_cli.command("show")

@@ -272,6 +272,9 @@ class FoldStage:
                 fit = relabelled(fit, state["seen"])
         state["seen"] = {n: [round(float(x), 2), round(float(y), 2)]
                          for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
+        # The first fit, on the spread garment, is kept for comparing one cell with another
+        # (the simulated cell in-process and over Zenoh see the same scene for one seed).
+        state.setdefault("first_fit", state["seen"])
         timer.perception_s += time.perf_counter() - t0
         timer.fits.append(fit.cost)
         return _View(frame, mask, contour, fit)

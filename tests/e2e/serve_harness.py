@@ -64,20 +64,21 @@ def free_port() -> int:
 
 
 def write_config(directory: Path, port: int, *, test_stages: bool = True,
-                 tokens: dict[str, str] | None = None) -> Path:
+                 tokens: dict[str, str] | None = None, extra: str = "") -> Path:
     """Write a ``foldcell.toml`` that keeps all state in ``directory``; return its path.
 
     SQLite store, artifacts, the generated operator token and the simulated scene all live
     under ``directory``, the API listens on loopback at ``port``, and the test stage
     handlers are plugged in (unless ``test_stages`` is false: the real stages run).
     ``tokens`` (token -> role) become ``[[api.tokens]]``; without them the service makes
-    an operator token in its token file.
+    an operator token in its token file. ``extra`` is TOML added at the top (before any
+    table), e.g. ``[cell]`` and ``[zenoh]`` sections of its own.
     """
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / "foldcell.toml"
     modules = f'"{STAGE_MODULE}"' if test_stages else ""
     path.write_text(
-        "log_level = \"info\"\n\n"
+        "log_level = \"info\"\n\n" + extra + "\n"
         "[store]\n"
         f"url = \"sqlite:///{directory / 'foldcell.db'}\"\n\n"
         "[artifacts]\n"
@@ -369,10 +370,10 @@ class ServiceDir:
     @classmethod
     def create(cls, directory: Path, *, steps: int, step_s: float, busy: bool = False,
                extra_env: dict[str, str] | None = None, test_stages: bool = True,
-               tokens: dict[str, str] | None = None) -> ServiceDir:
+               tokens: dict[str, str] | None = None, extra: str = "") -> ServiceDir:
         """Write the config for a fresh service in ``directory`` (on a free port)."""
         port = free_port()
-        write_config(directory, port, test_stages=test_stages, tokens=tokens)
+        write_config(directory, port, test_stages=test_stages, tokens=tokens, extra=extra)
         operator = next((t for t, r in (tokens or {}).items() if r == "operator"), None)
         return cls(directory, port, steps, step_s, busy, dict(extra_env or {}),
                    operator_token=operator)

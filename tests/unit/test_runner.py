@@ -8,7 +8,7 @@ from collections.abc import Callable
 import pytest
 
 from domain.cell import ESTOP, Cell
-from domain.errors import PerceptionFailed, ScenarioUnavailable
+from domain.errors import DeviceUnavailable, PerceptionFailed, ScenarioUnavailable
 from domain.jobs import JobStatus, PauseReason, Scenario, Stage, StageStatus
 from domain.motion import ArmState, Execution, Grasp, Trajectory
 from domain.outcomes import StageOutcome
@@ -186,6 +186,39 @@ def test_an_estop_puts_the_stage_in_doubt_and_it_reruns_only_after_an_operator_r
     assert job.status is JobStatus.DONE
     assert [c.in_doubt for c in side.seen[Stage.UNFOLD]] == [False, True]
     assert job.stages[Stage.UNFOLD].interruptions == 1
+
+
+def test_a_lost_device_pauses_the_job_naming_it_and_resume_reruns_the_stage():
+    lost = {"n": 0}
+
+    def device_gone(ctx: StageContext) -> StageOutcome:
+        lost["n"] += 1
+        if lost["n"] == 1:
+            raise DeviceUnavailable("arm left left the network during left/execute",
+                                    device="arm left")
+        return StageOutcome.success()
+
+    side = Cellside({Stage.FOLD: device_gone})
+    job_id = side.submit(Scenario.SPREAD)
+    side.worker.run_once()
+    job = side.repo.get(job_id)
+    assert (job.status, job.pause_reason, job.paused_from) == (
+        JobStatus.PAUSED, PauseReason.DEVICE, JobStatus.FOLD)
+    record = job.stages[Stage.FOLD]
+    assert record.status is StageStatus.IN_DOUBT
+    assert record.outcome_code == "device_unavailable"
+    assert record.measurements["device"] == "arm left"
+    assert "left the network" in (record.message or "")
+    assert side.arm.stops >= 1  # the arms that still answer are stopped
+    assert side.worker.pick() is None  # nothing runs until an operator resumes
+
+    side.lifecycle.resume(job_id)
+    side.worker.run_once()
+    job = side.repo.get(job_id)
+    assert job.status is JobStatus.DONE
+    assert [c.in_doubt for c in side.seen[Stage.FOLD]] == [False, True]
+    assert job.stages[Stage.FOLD].attempts == 2
+    assert job.stages[Stage.FOLD].interruptions == 1
 
 
 def test_after_a_crash_the_running_stage_is_in_doubt_and_done_stages_are_not_rerun():

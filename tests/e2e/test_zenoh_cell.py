@@ -1,0 +1,181 @@
+"""The cell over Zenoh (issue 7): ``foldcell serve`` with ``adapters = "zenoh"`` and
+``foldcell device-server`` serving the simulated cell, two processes on loopback.
+
+- A ``spread`` towel job runs to ``done`` over Zenoh, and its first fitted landmarks are
+  those the in-process simulated cell gives for the same seed.
+- Killing the device server mid-fold pauses the job within the liveliness lease plus
+  0.5 s, with ``device_unavailable`` and the device named; no arm command reaches the
+  restarted server before the operator resumes, and the job then finishes (3 trials;
+  ``scripts/fault_soak.py`` runs 20).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from adapters.storage.engine import make_engine
+from adapters.storage.repository import SqlJobRepository
+from app.bootstrap import sim_cell, stage_settings
+from app.settings import Settings
+from domain.jobs import Scenario, Stage
+from domain.perception.contour import garment_contour
+from domain.perception.segmentation import segment
+from domain.perception.spread_pose import fit_contour
+from tests.e2e.serve_harness import ServeProcess
+from tests.e2e.zenoh_harness import LEASE_MS, DeviceServerDir, zenoh_service
+
+pytestmark = pytest.mark.slow
+
+TOWEL_SEED = 8
+JOB_TIMEOUT_S = 400.0
+PAUSE_BOUND_S = LEASE_MS / 1000 + 0.5
+
+
+@pytest.fixture
+def devices(tmp_path: Path) -> DeviceServerDir:
+    return DeviceServerDir.create(tmp_path / "devices")
+
+
+def wait_alive(server: ServeProcess, timeout: float = 30.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    cell: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        cell = server.client.get("/cell").json()
+        if cell["devices"] and all(d["alive"] for d in cell["devices"]):
+            return cell
+        time.sleep(0.1)
+    raise AssertionError(f"the devices are not all alive: {cell}")
+
+
+def fold_progress(service_dir: Path, job_id: str) -> dict[str, Any]:
+    engine = make_engine(f"sqlite:///{service_dir / 'foldcell.db'}")
+    try:
+        progress: dict[str, Any] = SqlJobRepository(engine).get(job_id).stages[
+            Stage.FOLD].progress.get("stage", {})
+        return progress
+    finally:
+        engine.dispose()
+
+
+def first_fit_in_process() -> dict[str, list[float]]:
+    """The fold stage's first fit, computed on the in-process simulated cell's first top
+    view of the same scene (the same steps as ``FoldStage._perceive``)."""
+    settings = Settings()
+    perception = stage_settings(settings)[Stage.FOLD].perception
+    assert perception is not None
+    with sim_cell(settings) as sim:
+        sim.workspace.prepare(Scenario.SPREAD, ["towel"], TOWEL_SEED)
+        frame = sim.cameras["top"].capture()
+    contour = garment_contour(segment(frame.rgb, perception.background))
+    fit = fit_contour(contour, perception.models["towel"], perception.method)
+    return {n: [round(float(x), 2), round(float(y), 2)]
+            for n, (x, y) in zip(fit.names, fit.polygon, strict=True)}
+
+
+@pytest.fixture(scope="module")
+def expected_fit() -> dict[str, list[float]]:
+    return first_fit_in_process()
+
+
+def test_a_spread_job_runs_over_zenoh_and_fits_what_the_in_process_cell_fits(
+    devices: DeviceServerDir, tmp_path: Path, expected_fit: dict[str, list[float]],
+) -> None:
+    with devices.start() as device_server:
+        svc = zenoh_service(tmp_path / "service", devices.endpoint)
+        with svc.start() as server:
+            cell = wait_alive(server)
+            assert cell["adapters"] == "zenoh"
+            assert {(d["role"], d["name"]) for d in cell["devices"]} == {
+                ("camera", "top"), ("camera", "hanging"), ("camera", "left-wrist"),
+                ("camera", "right-wrist"), ("arm", "left"), ("arm", "right")}
+            job = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)
+            done = server.wait_for_status(job["id"], "done", timeout=JOB_TIMEOUT_S)
+            fold = next(s for s in done["stages"] if s["stage"] == "fold")
+            assert fold["measurements"]["folds"] == 2
+            got = fold_progress(svc.directory, job["id"])["first_fit"]
+        log = device_server.text()
+    assert got.keys() == expected_fit.keys()
+    for name, (x, y) in expected_fit.items():
+        assert abs(got[name][0] - x) <= 0.011, (name, got[name], (x, y))
+        assert abs(got[name][1] - y) <= 0.011, (name, got[name], (x, y))
+    # The device server logged the job's commands: captures, plans, motions, grasps.
+    for what in ("camera top id=", "planner id=", "arm left id=", "arm right id=",
+                 "workspace id="):
+        assert what in log, what
+
+
+def first_fold_planned(server: ServeProcess, job_id: str, timeout: float = 120.0) -> None:
+    """Wait until the fold stage has stored its first overlay (the first fold, planned)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = server.job(job_id)
+        assert job["status"] in ("queued", "fold"), job
+        fold = next(s for s in job["stages"] if s["stage"] == "fold")
+        if fold["artifacts"]:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} planned no fold in {timeout:.0f} s")
+
+
+@pytest.mark.parametrize("trial", [1, 2, 3])
+def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
+    devices: DeviceServerDir, tmp_path: Path, trial: int,
+) -> None:
+    first = devices.start()
+    try:
+        svc = zenoh_service(tmp_path / "service", devices.endpoint)
+        with svc.start() as server:
+            wait_alive(server)
+            job = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)
+            job_id = job["id"]
+            first_fold_planned(server, job_id)  # its motion starts right after
+            time.sleep(0.5 * trial)  # into the motion, a different moment per trial
+            first.kill()
+            killed = time.monotonic()
+            paused = server.wait_for_status(job_id, "paused", timeout=30)
+            took = time.monotonic() - killed
+            assert took <= PAUSE_BOUND_S, f"paused {took:.2f} s after the kill"
+            assert paused["pause_reason"] == "device"
+            fold = next(s for s in paused["stages"] if s["stage"] == "fold")
+            assert fold["status"] == "in_doubt"
+            assert fold["outcome_code"] == "device_unavailable"
+            assert fold["measurements"]["device"] in (
+                "camera top", "arm left", "arm right", "arms together", "planner")
+
+            second = devices.start()
+            try:
+                wait_alive(server)
+                time.sleep(1.0)  # long enough for a stray command to arrive, if one did
+                before_resume = second.text()
+                assert server.job(job_id)["status"] == "paused"
+                r = server.client.post(f"/jobs/{job_id}/resume")
+                assert r.status_code == 200, r.text
+                done = server.wait_for_status(job_id, "done", timeout=JOB_TIMEOUT_S)
+            finally:
+                second.kill()
+    finally:
+        first.kill()
+    assert not [line for line in before_resume.splitlines() if " arm " in line
+                and " id=" in line], "an arm was commanded before the resume"
+    fold = next(s for s in done["stages"] if s["stage"] == "fold")
+    assert fold["status"] == "done"
+    assert fold["interruptions"] == 1
+
+
+def test_the_device_server_refuses_a_config_of_the_zenoh_cell(tmp_path: Path) -> None:
+    import subprocess
+
+    from tests.e2e.zenoh_harness import _command, _env
+
+    config = tmp_path / "foldcell.toml"
+    config.write_text('[cell]\nadapters = "zenoh"\n')
+    result = subprocess.run(_command(config), env=_env(), capture_output=True, timeout=60,
+                            check=False)
+    assert result.returncode == 2
+    assert b'adapters = "sim"' in result.stdout + result.stderr
+
+
