@@ -116,9 +116,12 @@ class DeviceLink:
                                     device=device)
         command_id = command_id or uuid.uuid4().hex
         deadline = time.time() + timeout_s
-        replies: queue.SimpleQueue[zenoh.Reply] = queue.SimpleQueue()
+        # Replies, then None once Zenoh has finished the query (every matching queryable
+        # answered, none matched, or its timeout passed), so no reply is known at once.
+        replies: queue.SimpleQueue[zenoh.Reply | None] = queue.SimpleQueue()
+        handler = zenoh.handlers.Callback(replies.put, lambda: replies.put(None))
         try:
-            self.session.get(key, replies.put, payload=codec.request(command_id, deadline, body),
+            self.session.get(key, handler, payload=codec.request(command_id, deadline, body),
                              timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
         except Exception as exc:
             raise DeviceUnavailable(f"{device}: the request could not be sent: {exc}",
@@ -137,6 +140,8 @@ class DeviceLink:
                         f"{device} did not answer {_verb(key)} within {timeout_s:.1f} s",
                         device=device) from None
                 continue
+            if reply is None:
+                raise DeviceUnavailable(f"{device} did not answer {_verb(key)}", device=device)
             return self._result(reply, device, key, command_id)
 
     def _result(self, reply: zenoh.Reply, device: str, key: str, command_id: str) -> Body:

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -25,30 +24,24 @@ from domain.jobs import Scenario, Stage
 from domain.perception.contour import garment_contour
 from domain.perception.segmentation import segment
 from domain.perception.spread_pose import fit_contour
-from tests.e2e.serve_harness import ServeProcess
-from tests.e2e.zenoh_harness import LEASE_MS, DeviceServerDir, zenoh_service
+from tests.e2e.zenoh_harness import (
+    JOB_TIMEOUT_S,
+    LEASE_MS,
+    TOWEL_SEED,
+    DeviceServerDir,
+    fault_trial,
+    wait_alive,
+    zenoh_service,
+)
 
 pytestmark = pytest.mark.slow
 
-TOWEL_SEED = 8
-JOB_TIMEOUT_S = 400.0
 PAUSE_BOUND_S = LEASE_MS / 1000 + 0.5
 
 
 @pytest.fixture
 def devices(tmp_path: Path) -> DeviceServerDir:
     return DeviceServerDir.create(tmp_path / "devices")
-
-
-def wait_alive(server: ServeProcess, timeout: float = 30.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    cell: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        cell = server.client.get("/cell").json()
-        if cell["devices"] and all(d["alive"] for d in cell["devices"]):
-            return cell
-        time.sleep(0.1)
-    raise AssertionError(f"the devices are not all alive: {cell}")
 
 
 def fold_progress(service_dir: Path, job_id: str) -> dict[str, Any]:
@@ -108,62 +101,22 @@ def test_a_spread_job_runs_over_zenoh_and_fits_what_the_in_process_cell_fits(
         assert what in log, what
 
 
-def first_fold_planned(server: ServeProcess, job_id: str, timeout: float = 120.0) -> None:
-    """Wait until the fold stage has stored its first overlay (the first fold, planned)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        job = server.job(job_id)
-        assert job["status"] in ("queued", "fold"), job
-        fold = next(s for s in job["stages"] if s["stage"] == "fold")
-        if fold["artifacts"]:
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"job {job_id} planned no fold in {timeout:.0f} s")
-
-
 @pytest.mark.parametrize("trial", [1, 2, 3])
 def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
-    devices: DeviceServerDir, tmp_path: Path, trial: int,
+    tmp_path: Path, trial: int,
 ) -> None:
-    first = devices.start()
-    try:
-        svc = zenoh_service(tmp_path / "service", devices.endpoint)
-        with svc.start() as server:
-            wait_alive(server)
-            job = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)
-            job_id = job["id"]
-            first_fold_planned(server, job_id)  # its motion starts right after
-            time.sleep(0.5 * trial)  # into the motion, a different moment per trial
-            first.kill()
-            killed = time.monotonic()
-            paused = server.wait_for_status(job_id, "paused", timeout=30)
-            took = time.monotonic() - killed
-            assert took <= PAUSE_BOUND_S, f"paused {took:.2f} s after the kill"
-            assert paused["pause_reason"] == "device"
-            fold = next(s for s in paused["stages"] if s["stage"] == "fold")
-            assert fold["status"] == "in_doubt"
-            assert fold["outcome_code"] == "device_unavailable"
-            assert fold["measurements"]["device"] in (
-                "camera top", "arm left", "arm right", "arms together", "planner")
-
-            second = devices.start()
-            try:
-                wait_alive(server)
-                time.sleep(1.0)  # long enough for a stray command to arrive, if one did
-                before_resume = second.text()
-                assert server.job(job_id)["status"] == "paused"
-                r = server.client.post(f"/jobs/{job_id}/resume")
-                assert r.status_code == 200, r.text
-                done = server.wait_for_status(job_id, "done", timeout=JOB_TIMEOUT_S)
-            finally:
-                second.kill()
-    finally:
-        first.kill()
-    assert not [line for line in before_resume.splitlines() if " arm " in line
-                and " id=" in line], "an arm was commanded before the resume"
-    fold = next(s for s in done["stages"] if s["stage"] == "fold")
-    assert fold["status"] == "done"
-    assert fold["interruptions"] == 1
+    seen = fault_trial(tmp_path, kill_after_s=0.5 * trial)  # a different moment per trial
+    assert seen.paused_after_s <= PAUSE_BOUND_S, f"paused {seen.paused_after_s:.2f} s after"
+    assert seen.paused["pause_reason"] == "device"
+    fold = seen.fold_when_paused
+    assert fold["status"] == "in_doubt"
+    assert fold["outcome_code"] == "device_unavailable"
+    assert fold["measurements"]["device"] in (
+        "camera top", "arm left", "arm right", "arms together", "planner")
+    assert seen.arm_commands_before_resume == [], "an arm was commanded before the resume"
+    assert seen.ended["status"] == "done", seen.ended
+    assert seen.fold_at_end["status"] == "done"
+    assert seen.fold_at_end["interruptions"] == 1
 
 
 def test_the_device_server_refuses_a_config_of_the_zenoh_cell(tmp_path: Path) -> None:

@@ -17,13 +17,15 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tests.e2e.serve_harness import (
     EXIT_TIMEOUT_S,
     REPO_ROOT,
     HarnessError,
+    ServeProcess,
     ServiceDir,
     free_port,
 )
@@ -136,3 +138,94 @@ def zenoh_service(directory: Path, endpoint: str, *, zenoh_extra: str = "") -> S
         directory, steps=0, step_s=0.0, test_stages=False,
         extra='[cell]\nadapters = "zenoh"\n\n'
               + zenoh_section(listen=[], connect=[endpoint], extra=zenoh_extra))
+
+
+TOWEL_SEED = 8
+"""The towel of tests/e2e/test_fold_job.py: it folds reliably, so a trial measures the fault,
+not the folding (other seeds fail at times with plan_failed, issue 5)."""
+JOB_TIMEOUT_S = 400.0
+
+
+def wait_alive(server: ServeProcess, timeout: float = 30.0) -> dict[str, Any]:
+    """``GET /cell`` once every device it lists is alive."""
+    deadline = time.monotonic() + timeout
+    cell: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        cell = server.client.get("/cell").json()
+        if cell["devices"] and all(d["alive"] for d in cell["devices"]):
+            return cell
+        time.sleep(0.1)
+    raise HarnessError(f"the devices are not all alive: {cell}")
+
+
+def first_fold_planned(server: ServeProcess, job_id: str, timeout: float = 120.0) -> None:
+    """Wait until the fold stage has stored its first overlay (the first fold, planned:
+    its motion starts right after)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = server.job(job_id)
+        if job["status"] not in ("queued", "fold"):
+            raise HarnessError(f"job {job_id} is {job['status']} before its first fold: {job}")
+        fold = next(s for s in job["stages"] if s["stage"] == "fold")
+        if fold["artifacts"]:
+            return
+        time.sleep(0.05)
+    raise HarnessError(f"job {job_id} planned no fold in {timeout:.0f} s")
+
+
+@dataclass
+class FaultTrial:
+    """What one trial saw: the device server killed mid-fold, restarted, the job resumed."""
+
+    paused_after_s: float
+    paused: dict[str, Any]
+    arm_commands_before_resume: list[str]
+    ended: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def fold_when_paused(self) -> dict[str, Any]:
+        return next(s for s in self.paused["stages"] if s["stage"] == "fold")
+
+    @property
+    def fold_at_end(self) -> dict[str, Any]:
+        return next(s for s in self.ended["stages"] if s["stage"] == "fold")
+
+
+def fault_trial(directory: Path, kill_after_s: float) -> FaultTrial:
+    """Start a device server and a service on it, fold a towel, SIGKILL the device server
+    ``kill_after_s`` into the first fold's motion, time the pause, restart the device
+    server, wait a second for any stray command, resume the job and wait for its end."""
+    devices = DeviceServerDir.create(directory / "devices")
+    first = devices.start()
+    try:
+        svc = zenoh_service(directory / "service", devices.endpoint)
+        with svc.start() as server:
+            wait_alive(server)
+            job_id = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)["id"]
+            first_fold_planned(server, job_id)
+            time.sleep(kill_after_s)
+            first.kill()
+            killed = time.monotonic()
+            paused = server.wait_for_status(job_id, "paused", timeout=30)
+            trial = FaultTrial(time.monotonic() - killed, paused, [])
+            second = devices.start()
+            try:
+                wait_alive(server)
+                time.sleep(1.0)  # long enough for a stray command to arrive, if one did
+                trial.arm_commands_before_resume = [
+                    line for line in second.text().splitlines()
+                    if " arm " in line and " id=" in line]
+                r = server.client.post(f"/jobs/{job_id}/resume")
+                if r.status_code != 200:
+                    raise HarnessError(f"resume answered {r.status_code}: {r.text}")
+                deadline = time.monotonic() + JOB_TIMEOUT_S
+                while time.monotonic() < deadline:
+                    trial.ended = server.job(job_id)
+                    if trial.ended["status"] in ("done", "failed", "cancelled", "paused"):
+                        break
+                    time.sleep(0.2)
+            finally:
+                second.kill()
+    finally:
+        first.kill()
+    return trial
