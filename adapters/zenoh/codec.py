@@ -2,7 +2,9 @@
 
 Every request is a map ``{"v": 1, "id": str, "deadline": float, "body": map}``: a command
 id the device uses to execute a repeated command once, and the POSIX time (seconds) after
-which the caller no longer waits for it. A reply is ``{"v": 1, "id": str, "ok": map}`` or
+which the caller no longer waits for it. A controller adds ``"from": str``, the id of its
+liveliness token (``controller/<id>``), so a device can stop a motion whose sender is gone.
+A reply is ``{"v": 1, "id": str, "ok": map}`` or
 ``{"v": 1, "id": str, "error": {"code": str, "message": str}}``. Arrays travel as
 ``{"dtype": str, "shape": [int], "data": bytes}`` (C order, little-endian). Nothing is ever
 pickled: msgpack decodes to maps, lists, strings, numbers and bytes only, and every field
@@ -15,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -63,13 +65,27 @@ def unpack(data: bytes) -> Body:
     return value
 
 
-def request(command_id: str, deadline: float, body: Mapping[str, Any]) -> bytes:
+class Request(NamedTuple):
+    """A request envelope, checked."""
+
+    id: str
+    deadline: float
+    body: Body
+    sender: str | None
+    """The controller that sent it (its liveliness token's id), if it said."""
+
+
+def request(command_id: str, deadline: float, body: Mapping[str, Any],
+            sender: str | None = None) -> bytes:
     """A request envelope."""
-    return pack({"v": VERSION, "id": command_id, "deadline": deadline, "body": dict(body)})
+    message = {"v": VERSION, "id": command_id, "deadline": deadline, "body": dict(body)}
+    if sender is not None:
+        message["from"] = sender
+    return pack(message)
 
 
-def parse_request(data: bytes) -> tuple[str, float, Body]:
-    """``(command id, deadline, body)`` of a request envelope."""
+def parse_request(data: bytes) -> Request:
+    """The request envelope of ``data``."""
     message = unpack(data)
     _version(message)
     command_id = field(message, "id", str)
@@ -78,7 +94,10 @@ def parse_request(data: bytes) -> tuple[str, float, Body]:
     deadline = float(field(message, "deadline", (int, float)))
     if not math.isfinite(deadline):
         raise PayloadError("deadline must be a finite POSIX time")
-    return command_id, deadline, field(message, "body", dict)
+    sender = message.get("from")
+    if sender is not None and not (isinstance(sender, str) and 1 <= len(sender) <= 64):
+        raise PayloadError("from must be a controller id of 1 to 64 characters")
+    return Request(command_id, deadline, field(message, "body", dict), sender)
 
 
 def ok_reply(command_id: str, body: Mapping[str, Any]) -> bytes:

@@ -12,15 +12,22 @@ Every request is checked before anything moves:
 Motions, captures and planning run one at a time, in arrival order (the simulator is one
 world); ``stop`` and state reads have lanes of their own, so they never wait behind a
 motion. Each command is logged with its id, outcome and time.
+
+A motion's sender is watched: when the liveliness token of the controller that sent a
+running motion disappears (its process died, or the network to it is cut: Zenoh drops it
+after the lease), the arms of that motion are stopped. A motion from a controller already
+gone is refused (``controller_gone``). An arm is never left moving for a controller that
+can no longer stop it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
@@ -39,7 +46,15 @@ from domain.ports import Arm, ArmGroup, Camera, Planner, Workspace
 _log = logging.getLogger(__name__)
 
 RECENT_COMMANDS = 1024
+STOP_RETRY_S = 5.0
+"""How long the arms of a controller that left are stopped again while still moving."""
 Handler = Callable[[Body], Body]
+
+
+class ControllerGone(FoldcellError):
+    """A motion whose sender has left the network: it would run with no one to stop it."""
+
+    code = "controller_gone"
 
 
 @dataclass(frozen=True)
@@ -50,6 +65,8 @@ class Route:
     lane: str
     handle: Handler
     device: str
+    moves: tuple[str, ...] = ()
+    """The arms it moves: stopped if its sender goes during it."""
 
 
 class RecentCommands:
@@ -95,12 +112,18 @@ class DeviceServer:
         self._stopping = threading.Event()
         self._state_thread: threading.Thread | None = None
         self._count_lock = threading.Lock()
+        self._watch_lock = threading.Lock()
+        self._gone: set[str] = set()
+        self._motions: dict[str, str] = {}  # arm -> the controller whose motion it runs
+        self._controller_sub: Any = None
 
     # -- lifetime ---------------------------------------------------------------------------
 
     def start(self) -> None:
         """Declare every queryable, then the liveliness tokens (a device is announced only
         once it can answer), then start publishing the arms' states."""
+        self._controller_sub = self.session.liveliness().declare_subscriber(
+            self.keys.controllers_all, self._on_controller, history=True)
         for route in self.routes():
             self._queryables.append(self.session.declare_queryable(
                 route.key, partial(self._accept, route)))
@@ -127,6 +150,8 @@ class DeviceServer:
             queryable.undeclare()
         for publisher in self._publishers.values():
             publisher.undeclare()
+        if self._controller_sub is not None:
+            self._controller_sub.undeclare()
         if self._state_thread is not None:
             self._state_thread.join(2.0)
         for lane in self._lanes.values():
@@ -157,14 +182,14 @@ class DeviceServer:
         for name, arm in cell.arms.items():
             device = f"arm {name}"
             routes += [
-                Route(k.arm(name, "execute"), "main", partial(_execute, arm), device),
-                Route(k.arm(name, "gripper"), "main", partial(_gripper, arm), device),
+                Route(k.arm(name, "execute"), "main", partial(_execute, arm), device, (name,)),
+                Route(k.arm(name, "gripper"), "main", partial(_gripper, arm), device, (name,)),
                 Route(k.arm(name, "stop"), f"stop {name}", partial(_stop, arm), device),
                 Route(k.arm(name, "state/get"), "read", partial(_state, arm), device),
             ]
         if cell.together is not None:
             routes.append(Route(k.execute_together, "main", partial(_together, cell.together),
-                                "arms together"))
+                                "arms together", tuple(cell.arms)))
         if cell.planner is not None:
             planner = cell.planner
             routes += [
@@ -196,7 +221,7 @@ class DeviceServer:
         received = time.monotonic()
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
-            command_id, deadline, body = codec.parse_request(payload)
+            command_id, deadline, body, sender = codec.parse_request(payload)
         except PayloadError as exc:
             _log.warning("%s: refused a bad request (%d bytes): %s", route.key, len(payload),
                          exc.message)
@@ -214,7 +239,7 @@ class DeviceServer:
             future.add_done_callback(lambda f: query.reply(query.key_expr, f.result()))
             return
         try:
-            self._lane(route.lane).submit(self._run, route, query, command_id, body,
+            self._lane(route.lane).submit(self._run, route, query, command_id, body, sender,
                                           future, received)
         except RuntimeError:  # shutting down
             future.set_result(codec.error_reply(command_id, "device_closing",
@@ -222,10 +247,11 @@ class DeviceServer:
             query.reply(query.key_expr, future.result())
 
     def _run(self, route: Route, query: zenoh.Query, command_id: str, body: Body,
-             future: Future[bytes], received: float) -> None:
+             sender: str | None, future: Future[bytes], received: float) -> None:
         outcome = "ok"
         try:
-            reply = codec.ok_reply(command_id, route.handle(body))
+            with self._watched(route, sender):
+                reply = codec.ok_reply(command_id, route.handle(body))
         except FoldcellError as exc:
             outcome = exc.code
             reply = codec.error_reply(command_id, exc.code, exc.message)
@@ -239,6 +265,61 @@ class DeviceServer:
             self.served += 1
         _log.info("%s id=%s %s: %s in %.3f s", route.device, command_id,
                   route.key.rsplit("/", 1)[-1], outcome, time.monotonic() - received)
+
+    # -- the senders of motions -------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _watched(self, route: Route, sender: str | None) -> Iterator[None]:
+        """Run a motion of ``sender``'s as watched: its arms are stopped if ``sender``'s
+        token goes before it ends."""
+        if not route.moves or sender is None:
+            yield
+            return
+        with self._watch_lock:
+            if sender in self._gone:
+                raise ControllerGone(f"the controller {sender} that sent this motion has left")
+            for arm in route.moves:
+                self._motions[arm] = sender
+        try:
+            yield
+        finally:
+            with self._watch_lock:
+                for arm in route.moves:
+                    if self._motions.get(arm) == sender:
+                        del self._motions[arm]
+
+    def _on_controller(self, sample: zenoh.Sample) -> None:
+        controller = self.keys.parse_controller(str(sample.key_expr))
+        if controller is None or sample.kind == zenoh.SampleKind.PUT:
+            return
+        with self._watch_lock:
+            self._gone.add(controller)
+        _log.info("controller %s left", controller)
+        threading.Thread(target=self._stop_motions_of, args=(controller,),
+                         name="controller-left", daemon=True).start()
+
+    def _stop_motions_of(self, controller: str) -> None:
+        """Stop every arm whose motion ``controller`` sent, until none is left running.
+
+        A motion that started a moment before its stop (it clears the arm's stop flag as it
+        begins) is stopped again on the next round."""
+        stopped: set[str] = set()
+        end = time.monotonic() + STOP_RETRY_S
+        while True:
+            with self._watch_lock:
+                arms = [a for a, c in self._motions.items() if c == controller]
+            if not arms or time.monotonic() > end:
+                break
+            for name in arms:
+                self.cell.arms[name].stop()
+                if name not in stopped:
+                    stopped.add(name)
+                    _log.warning("arm %s stopped: the controller %s of its motion left", name,
+                                 controller)
+            time.sleep(0.02)
+        if arms:
+            _log.error("arms %s still run the motion of controller %s after %.0f s of stops",
+                       ", ".join(arms), controller, STOP_RETRY_S)
 
     def _publish_states(self) -> None:
         period = 1.0 / STATE_HZ

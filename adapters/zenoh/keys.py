@@ -16,6 +16,9 @@ Everything of one cell lies under ``<prefix>/<cell>/`` (``prefix`` from ``[zenoh
     workspace/prepare, workspace/reset queryables (the simulated cell only)
     truth/<what>                       queryables for evaluation (the simulated cell only)
     alive/<role>/<name>                liveliness tokens, one per device
+    controller/<id>                    liveliness token of a controller (the service's
+                                       worker); a device stops the arms whose motion it
+                                       sent when it goes
 
 Names are the ports' own (``top``, ``left-wrist``, ``left``, ...): Zenoh key chunks may hold
 letters, digits, ``-`` and ``_``.
@@ -76,6 +79,19 @@ class CellKeys:
 
     def alive(self, role: str, name: str) -> str:
         return f"{self.root}/alive/{chunk(role)}/{chunk(name)}"
+
+    def controller(self, controller_id: str) -> str:
+        return f"{self.root}/controller/{chunk(controller_id)}"
+
+    @property
+    def controllers_all(self) -> str:
+        return f"{self.root}/controller/*"
+
+    def parse_controller(self, key: str) -> str | None:
+        """The controller id of a controller token's key of this cell, else None."""
+        head = f"{self.root}/controller/"
+        rest = key[len(head):] if key.startswith(head) else ""
+        return rest if rest and "/" not in rest else None
 
     @property
     def alive_all(self) -> str:

@@ -96,12 +96,16 @@ class Liveliness:
 
 
 class DeviceLink:
-    """Requests to one cell's devices over one session."""
+    """Requests to one cell's devices over one session, as one controller: the link holds a
+    liveliness token ``controller/<id>`` and every request says it came from ``<id>``, so a
+    device stops a motion of this link's if the link's process dies or is cut off."""
 
     def __init__(self, session: zenoh.Session, keys: CellKeys) -> None:
         self.session = session
         self.keys = keys
+        self.controller_id = uuid.uuid4().hex
         self.liveliness = Liveliness(session, keys)
+        self._token = session.liveliness().declare_token(keys.controller(self.controller_id))
 
     def call(self, role: str, name: str, key: str, body: Mapping[str, Any],
              timeout_s: float, command_id: str | None = None, *,
@@ -120,9 +124,10 @@ class DeviceLink:
         # answered, none matched, or its timeout passed), so no reply is known at once.
         replies: queue.SimpleQueue[zenoh.Reply | None] = queue.SimpleQueue()
         handler = zenoh.handlers.Callback(replies.put, lambda: replies.put(None))
+        request = codec.request(command_id, deadline, body, self.controller_id)
         try:
-            self.session.get(key, handler, payload=codec.request(command_id, deadline, body),
-                             timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+            self.session.get(key, handler, payload=request, timeout=timeout_s,
+                             consolidation=zenoh.ConsolidationMode.NONE)
         except Exception as exc:
             raise DeviceUnavailable(f"{device}: the request could not be sent: {exc}",
                                     device=device) from exc
@@ -168,6 +173,7 @@ class DeviceLink:
         return ok
 
     def close(self) -> None:
+        self._token.undeclare()  # type: ignore[no-untyped-call]
         self.liveliness.close()
 
 

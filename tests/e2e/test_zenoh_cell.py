@@ -7,10 +7,13 @@
   0.5 s, with ``device_unavailable`` and the device named; no arm command reaches the
   restarted server before the operator resumes, and the job then finishes (3 trials;
   ``scripts/fault_soak.py`` runs 20).
+- Killing the service mid-motion stops the arm it moved (the device server watches the
+  controller's liveliness token), and the restarted service finishes the job.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +31,10 @@ from tests.e2e.zenoh_harness import (
     JOB_TIMEOUT_S,
     LEASE_MS,
     TOWEL_SEED,
+    ArmStates,
     DeviceServerDir,
     fault_trial,
+    first_fold_planned,
     wait_alive,
     zenoh_service,
 )
@@ -117,6 +122,29 @@ def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
     assert seen.ended["status"] == "done", seen.ended
     assert seen.fold_at_end["status"] == "done"
     assert seen.fold_at_end["interruptions"] == 1
+
+
+def test_a_killed_service_leaves_no_arm_moving_and_its_restart_finishes_the_job(
+    tmp_path: Path,
+) -> None:
+    devices = DeviceServerDir.create(tmp_path / "devices")
+    with devices.start() as device_server, ArmStates(devices.endpoint) as states:
+        svc = zenoh_service(tmp_path / "service", devices.endpoint)
+        with svc.start() as server:
+            wait_alive(server)
+            job_id = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)["id"]
+            first_fold_planned(server, job_id)
+            arm = states.wait_moving(timeout=60)
+            server.kill_group()  # the service and its worker, mid-motion
+            killed = time.monotonic()
+        time.sleep(PAUSE_BOUND_S + 0.5)
+        assert states.last_moving() - killed <= PAUSE_BOUND_S, "an arm kept moving"
+        assert f"arm {arm} stopped: the controller" in device_server.text()
+        with svc.start() as again:
+            done = again.wait_for_status(job_id, "done", timeout=JOB_TIMEOUT_S)
+    fold = next(s for s in done["stages"] if s["stage"] == "fold")
+    assert fold["status"] == "done"
+    assert fold["interruptions"] == 1
 
 
 def test_the_device_server_refuses_a_config_of_the_zenoh_cell(tmp_path: Path) -> None:

@@ -16,11 +16,16 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
+from adapters.zenoh import codec
+from adapters.zenoh.session import ZenohOptions, open_session
 from tests.e2e.serve_harness import (
     EXIT_TIMEOUT_S,
     REPO_ROOT,
@@ -171,6 +176,48 @@ def first_fold_planned(server: ServeProcess, job_id: str, timeout: float = 120.0
             return
         time.sleep(0.05)
     raise HarnessError(f"job {job_id} planned no fold in {timeout:.0f} s")
+
+
+class ArmStates:
+    """The arms' state publications of a device server, as a raw Zenoh session sees them:
+    ``(monotonic time, arm, moving)`` per sample."""
+
+    def __init__(self, endpoint: str, root: str = "foldcell/cell-1") -> None:
+        self.samples: list[tuple[float, str, bool]] = []
+        self._lock = threading.Lock()
+        self._session = open_session(ZenohOptions(connect=(endpoint,), listen=()))
+        self._sub = self._session.declare_subscriber(f"{root}/arm/*/state", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        state = codec.arm_state_from(codec.unpack(sample.payload.to_bytes()))
+        arm = str(sample.key_expr).split("/")[-2]
+        with self._lock:
+            self.samples.append((time.monotonic(), arm, state.moving))
+
+    def wait_moving(self, timeout: float) -> str:
+        """Wait until an arm reports that it moves; its name."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self.samples and self.samples[-1][2]:
+                    return self.samples[-1][1]
+            time.sleep(0.01)
+        raise HarnessError(f"no arm moved in {timeout:.0f} s")
+
+    def last_moving(self) -> float:
+        """When an arm last reported that it moves."""
+        with self._lock:
+            return max(t for t, _, moving in self.samples if moving)
+
+    def close(self) -> None:
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
+        self._session.close()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> ArmStates:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 @dataclass

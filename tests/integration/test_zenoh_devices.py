@@ -6,7 +6,10 @@ The e2e tests (tests/e2e/test_zenoh_cell.py) run the two as separate processes.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import socket
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -27,6 +30,7 @@ from adapters.zenoh.session import ZenohOptions, open_session
 from domain.errors import DeviceUnavailable, PlanningFailed
 from domain.geometry import Pose
 from domain.jobs import Scenario
+from tests.support.zenoh_payloads import assert_refused, bad_requests, queryables
 
 CELL = "cell-z"
 SEED = 3
@@ -142,38 +146,19 @@ def test_a_repeated_command_id_runs_once(served: Served, cell: ZenohCell) -> Non
     link.call("arm", "left", key, {"action": "open"}, 10.0)
 
 
-@pytest.mark.parametrize("suffix", ["camera/top/capture", "arm/left/execute",
-                                    "arm/left/gripper", "arm/left/stop", "arm/left/state/get",
-                                    "arms/execute_together", "planner/plan",
-                                    "planner/cartesian", "planner/check_together",
-                                    "workspace/prepare", "workspace/reset"])
+def test_the_helper_lists_every_queryable_the_server_declares(served: Served) -> None:
+    root = served.server.keys.root + "/"
+    declared = {r.key.removeprefix(root) for r in served.server.routes()}
+    assert declared == set(queryables(cameras=["top", "hanging", "left-wrist", "right-wrist"],
+                                      arms=["left", "right"]))
+
+
+@pytest.mark.parametrize("suffix", queryables(cameras=["top"], arms=["left"]))
 def test_malformed_payloads_get_error_replies_and_the_server_goes_on(
     served: Served, cell: ZenohCell, suffix: str,
 ) -> None:
-    key = f"foldcell/{CELL}/{suffix}"
-    future = time.time() + 10
-    bad = [
-        b"\xc1 not msgpack",
-        codec.pack([1, 2, 3]),
-        codec.pack({"v": 99, "id": "x", "deadline": future, "body": {}}),
-        codec.pack({"v": 1, "id": "x", "deadline": "soon", "body": {}}),
-        codec.request("bad-" + suffix.replace("/", "-"), future,
-                      {"trajectory": {"arm": 1}, "action": "twist", "arm": 7,
-                       "goal": {"position": [1, 2]}, "waypoints": "x", "trajectories": [],
-                       "scenario": "beach", "garments": [1], "seed": -4}),
-    ]
-    if suffix in ("camera/top/capture", "arm/left/stop", "arm/left/state/get",
-                  "workspace/reset"):
-        bad.pop()  # these take no fields: a body of junk fields is still a valid request
-    for payload in bad:
-        _, ok, err = raw_reply(served.session, key, payload)
-        assert ok is None, payload
-        assert err is not None
-        assert err[0] == "bad_payload", err
-    oversized = b"\x00" * (codec.MAX_PAYLOAD_BYTES + 1)
-    _, _, err = raw_reply(served.session, key, oversized)
-    assert err is not None
-    assert err[0] == "bad_payload"
+    for payload in bad_requests(suffix):
+        assert_refused(served.session, f"foldcell/{CELL}/{suffix}", payload)
     assert cell.cell.camera("top").capture().rgb.shape[2] == 3  # still serving
 
 
@@ -234,5 +219,49 @@ def test_a_session_with_the_wrong_password_gets_no_reply(tmp_path: Path) -> None
                 wrong.cell.camera("top").capture()
         finally:
             wrong.close()
+    finally:
+        shut(s)
+
+
+def test_the_arms_stop_when_the_controller_of_their_motion_leaves(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    s = serve()
+    try:
+        controller = s.client()
+        goal = Pose((0.45, -0.25, 0.12), GRIPPER_DOWN)
+        path = controller.cell.require_planner().plan("right", goal)
+
+        def execute() -> None:
+            with contextlib.suppress(DeviceUnavailable):  # its session closes under it
+                controller.cell.arm("right").execute(path)
+
+        moving = threading.Thread(target=execute, daemon=True)
+        sim_arm = s.sim.cell().arms["right"]
+        with caplog.at_level(logging.INFO, logger="adapters.zenoh.device_server"):
+            moving.start()
+            deadline = time.monotonic() + 5
+            while not sim_arm.state().moving and time.monotonic() < deadline:
+                time.sleep(0.005)
+            assert sim_arm.state().moving, "the motion did not start"
+            sender = controller.link.controller_id
+            controller.close()  # the controller's process goes, and its token with it
+            left = time.monotonic()
+            while sim_arm.state().moving and time.monotonic() - left < 2:
+                time.sleep(0.005)
+            stopped_after = time.monotonic() - left
+        assert not sim_arm.state().moving
+        assert stopped_after < 0.5, stopped_after
+        assert f"arm right stopped: the controller {sender} of its motion left" in caplog.text
+        tcp = np.array(sim_arm.state().tcp.position)
+        assert np.linalg.norm(tcp - np.array(goal.position)) > 0.01, "the motion ran to its end"
+
+        # A motion that arrives from the controller after it left is refused, not run.
+        _, ok, err = raw_reply(s.session, s.server.keys.arm("right", "execute"), codec.request(
+            "late-motion", time.time() + 10, {"trajectory": codec.trajectory_to(path)}, sender))
+        assert ok is None
+        assert err is not None
+        assert err[0] == "controller_gone"
+        moving.join(5)
     finally:
         shut(s)
