@@ -17,6 +17,7 @@ from rich.text import Text
 from app.client import ClientError, FoldcellClient
 from app.perception_cli import background_cli, eval_cli, models_cli, perceive_cli
 from app.settings import ConfigError, Settings, load_settings, masked
+from app.training_cli import train_cli
 from domain.errors import FoldcellError
 
 if TYPE_CHECKING:
@@ -44,6 +45,7 @@ cli.add_typer(background_cli, name="background")
 cli.add_typer(models_cli, name="models")
 cli.add_typer(perceive_cli, name="perceive")
 cli.add_typer(eval_cli, name="eval")
+cli.add_typer(train_cli, name="train")
 
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", "-c", help="TOML config file (default: $FOLDCELL_CONFIG).",

@@ -115,3 +115,9 @@ class UnreadableFile(InvalidInput):
     """An input file (image, model, dataset) is missing, corrupt or of another format."""
 
     code = "unreadable_file"
+
+
+class WeightsUnavailable(FoldcellError):
+    """A trained network that the package should hold is not there (not trained yet)."""
+
+    code = "weights_unavailable"
