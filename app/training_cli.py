@@ -92,7 +92,7 @@ def train_network(
     seed: int,
     resume: bool,
 ) -> dict[str, Any]:
-    """Train ``network`` on the train split until ``epochs`` or ``budget_s`` seconds of
+    """Train ``network`` on the train split until ``epochs`` or ``budget_s`` CPU seconds of
     training, test it on the test split, and save it; its record."""
     import torch
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
@@ -106,18 +106,23 @@ def train_network(
     train, test = load_split(data, "train"), load_split(data, "test")
     torch.manual_seed(seed)
     net = NETWORKS[network](len(train.classes))
+    started = time.perf_counter()
+    err_console.print(f"{network}: {len(train.labels)} training clouds, {len(test.labels)} "
+                      "test clouds" + (" · K of every training cloud, once" if network ==
+                                       "knnnet" else ""), highlight=False)
     trainer = Trainer(net, TrainingConfig(seed=seed), train.clouds, train.labels)
     checkpoint = out.with_suffix(".ckpt")
     if resume and checkpoint.exists():
         trainer.load_state_dict(torch.load(checkpoint, weights_only=False))
         err_console.print(f"resumed from {checkpoint} after epoch {trainer.epoch}",
                           highlight=False)
+    err_console.print(f"ready in {time.perf_counter() - started:.0f} s", highlight=False)
     history: list[dict[str, Any]] = []
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[status]}"), console=err_console,
                   transient=False) as bar:
         task = bar.add_task(f"{network} epoch {trainer.epoch + 1}", total=1, status="")
-        while trainer.epoch < epochs and (budget_s is None or trainer.seconds < budget_s):
+        while trainer.epoch < epochs and (budget_s is None or trainer.cpu_seconds < budget_s):
             bar.update(task, description=f"{network} epoch {trainer.epoch + 1}/{epochs}",
                        completed=0)
             report = trainer.run_epoch(
@@ -125,10 +130,16 @@ def train_network(
             history.append({"epoch": report.epoch, "loss": round(report.loss, 4),
                             "train_accuracy": round(report.train_accuracy, 4),
                             "seconds": round(report.seconds, 1),
+                            "cpu_seconds": round(report.cpu_seconds, 1),
                             "learning_rate": report.learning_rate})
             bar.update(task, status=f"loss {report.loss:.3f} · train {report.train_accuracy:.1%}"
                        f" · {report.seconds:.0f} s")
             torch.save(trainer.state_dict(), checkpoint)
+            if not err_console.is_terminal:  # a log file gets a line per epoch instead
+                err_console.print(f"epoch {report.epoch}: loss {report.loss:.4f}, train "
+                                  f"{report.train_accuracy:.1%}, {report.seconds:.0f} s "
+                                  f"({report.cpu_seconds:.0f} CPU s), "
+                                  f"lr {report.learning_rate:g}", highlight=False)
     predicted = predict(trainer.net, test.clouds)
     accuracy = float((predicted == test.labels).mean())
     per_class = {c: float((predicted[test.labels == i] == i).mean())
@@ -136,6 +147,7 @@ def train_network(
     record = {
         "command": "foldcell train " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
         "seed": seed, "epochs": trainer.epoch, "train_seconds": round(trainer.seconds, 1),
+        "train_cpu_seconds": round(trainer.cpu_seconds, 1),
         "config": trainer.config.as_dict(), "classes_names": train.classes,
         "test_accuracy": round(accuracy, 4),
         "test_accuracy_per_class": {c: round(a, 4) for c, a in per_class.items()},
@@ -170,8 +182,8 @@ def _command_for(network: str) -> Any:
                                           "goes beside it as .json).")],
         epochs: Annotated[int, typer.Option(help="Epochs to train (the thesis: 100).")] = 40,
         budget_s: Annotated[float | None, typer.Option(
-            "--budget-s", help="Stop after the epoch that passes this many seconds of "
-            "training.")] = None,
+            "--budget-s", help="Stop after the epoch that passes this many CPU seconds of "
+            "training (all threads).")] = None,
         seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = 0,
         resume: Annotated[bool, typer.Option(help="Go on from OUT.ckpt if it exists.")]
         = False,

@@ -58,6 +58,7 @@ class EpochReport:
     loss: float
     train_accuracy: float
     seconds: float
+    cpu_seconds: float
     learning_rate: float
 
 
@@ -119,11 +120,14 @@ class Trainer:
         torch.manual_seed(config.seed)  # the subsampling inside KnnNet draws from this
         self.epoch = 0
         self.seconds = 0.0
+        self.cpu_seconds = 0.0
+        """CPU seconds of this process in training (all its threads): the budget's measure,
+        which other work on the machine does not change."""
 
     def run_epoch(self, on_batch: Callable[[int, int], None] | None = None) -> EpochReport:
         """One pass over the clouds in a random order, in batches (the last one short)."""
         self.net.train()
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         m, n = self.clouds.shape[0], self.clouds.shape[1]
         order = torch.randperm(m, generator=self.generator)
         batches = [order[i:i + self.config.batch] for i in range(0, m, self.config.batch)]
@@ -143,8 +147,10 @@ class Trainer:
         self.scheduler.step()
         self.epoch += 1
         seconds = time.perf_counter() - started
+        cpu = time.process_time() - cpu_started
         self.seconds += seconds
-        return EpochReport(self.epoch, total_loss / m, correct / m, seconds, lr)
+        self.cpu_seconds += cpu
+        return EpochReport(self.epoch, total_loss / m, correct / m, seconds, cpu, lr)
 
     def _augmented(self, index: Tensor, n: int) -> tuple[Tensor, Tensor | None]:
         """The batch's clouds: a random subset of ``config.points`` points each (the whole
@@ -163,8 +169,9 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "scheduler": self.scheduler.state_dict(), "epoch": self.epoch,
-                "seconds": self.seconds, "generator": self.generator.get_state(),
-                "torch_rng": torch.get_rng_state(), "config": self.config.as_dict()}
+                "seconds": self.seconds, "cpu_seconds": self.cpu_seconds,
+                "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
+                "config": self.config.as_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["config"] != self.config.as_dict():
@@ -174,6 +181,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.epoch, self.seconds = int(state["epoch"]), float(state["seconds"])
+        self.cpu_seconds = float(state["cpu_seconds"])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
 
