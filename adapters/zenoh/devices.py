@@ -18,7 +18,7 @@ import zenoh
 from adapters.zenoh import codec
 from adapters.zenoh.codec import Body, PayloadError
 from adapters.zenoh.keys import STATE_HZ
-from adapters.zenoh.link import DeviceLink
+from adapters.zenoh.link import DeviceLink, device_label
 from domain.errors import DeviceUnavailable
 from domain.frames import RgbdFrame
 from domain.geometry import Pose
@@ -182,5 +182,6 @@ def _decoded(role: str, name: str, parse: Callable[[Body], T], body: Body) -> T:
     try:
         return parse(body)
     except PayloadError as exc:
-        raise DeviceUnavailable(f"{role} {name} sent a bad reply: {exc.message}",
-                                device=f"{role} {name}") from exc
+        device = device_label(role, name)
+        raise DeviceUnavailable(f"{device} sent a bad reply: {exc.message}",
+                                device=device) from exc

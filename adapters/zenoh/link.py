@@ -114,7 +114,7 @@ class DeviceLink:
         reply, at most ``timeout_s``; the reply's body. Raises ``DeviceUnavailable`` as the
         module says, or the domain error of an error reply. ``require_alive=False`` sends
         it whatever the liveliness says, and waits for the reply or the deadline only."""
-        device = f"{role} {name}"
+        device = device_label(role, name)
         if require_alive and not self.liveliness.alive(role, name):
             raise DeviceUnavailable(f"{device} is not on the network (no liveliness token)",
                                     device=device)
@@ -175,6 +175,12 @@ class DeviceLink:
     def close(self) -> None:
         self._token.undeclare()  # type: ignore[no-untyped-call]
         self.liveliness.close()
+
+
+def device_label(role: str, name: str) -> str:
+    """How a device is named to people: ``camera top``, ``arm left``, ``arms together``, and
+    ``planner`` or ``workspace`` (one of its kind, named by its role)."""
+    return role if name == role else f"{role} {name}"
 
 
 def _verb(key: str) -> str:

@@ -55,3 +55,11 @@ def test_controller_keys_parse_back_and_other_keys_do_not() -> None:
     assert keys.parse_controller("foldcell/cell-2/controller/ab12") is None
     with pytest.raises(ValueError, match="not a key chunk"):
         keys.controller("a/b")
+
+
+def test_a_device_one_of_its_kind_is_named_by_its_role() -> None:
+    from adapters.zenoh.link import device_label
+
+    assert device_label("camera", "top") == "camera top"
+    assert device_label("arms", "together") == "arms together"
+    assert device_label("planner", "planner") == "planner"
