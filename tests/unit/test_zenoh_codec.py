@@ -9,6 +9,7 @@ import pytest
 from adapters.zenoh import codec
 from adapters.zenoh.codec import PayloadError
 from adapters.zenoh.keys import CellKeys
+from adapters.zenoh.link import device_label
 
 
 def test_a_request_carries_its_id_deadline_body_and_sender() -> None:
@@ -58,8 +59,6 @@ def test_controller_keys_parse_back_and_other_keys_do_not() -> None:
 
 
 def test_a_device_one_of_its_kind_is_named_by_its_role() -> None:
-    from adapters.zenoh.link import device_label
-
     assert device_label("camera", "top") == "camera top"
     assert device_label("arms", "together") == "arms together"
     assert device_label("planner", "planner") == "planner"
