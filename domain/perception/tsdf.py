@@ -42,14 +42,30 @@ Points3 = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned box (metres, the garment's frame): the depth kept, and the grid."""
+    """An axis-aligned box (metres, the garment's frame): the depth kept, and the grid; with
+    ``radius``, only its part within that distance of the frame's vertical (z) axis (the
+    thesis's "cuboid or cylinder below the gripper").
+
+    For a garment turned by the wrist the cylinder is what works: the garment's frame turns
+    with it, so a box's corners sweep through whatever stands still near the garment (the
+    other arm, the robot), and that would be fused as a ring around it."""
 
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
+    radius: float | None = None
 
     def __post_init__(self) -> None:
         if not all(h > lo for lo, h in zip(self.lo, self.hi, strict=True)):
             raise InvalidInput(f"box {self.lo}..{self.hi} has no volume")
+        if self.radius is not None and self.radius <= 0:
+            raise InvalidInput(f"a cylinder of radius {self.radius} holds nothing")
+
+    def holds(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` (P, 3) lie inside."""
+        inside: npt.NDArray[np.bool_] = np.all((points >= self.lo) & (points <= self.hi), axis=1)
+        if self.radius is not None:
+            inside &= points[:, 0] ** 2 + points[:, 1] ** 2 <= self.radius**2
+        return inside
 
 
 @dataclass(frozen=True)
@@ -89,7 +105,7 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
     # Steps along each ray, in half voxels, so that no voxel of the band is stepped over.
     offsets = np.arange(-mu, mu + 1e-9, voxel_m / 2)
     for view in views:
-        voxels = _band_voxels(view, lo, hi, shape, voxel_m, offsets)
+        voxels = _band_voxels(view, box, shape, voxel_m, offsets)
         if voxels.size == 0:
             continue
         sdf = _projective_sdf(view, origin, voxel_m, shape, voxels)
@@ -119,14 +135,14 @@ def _camera_points(view: DepthView) -> tuple[npt.NDArray[np.float64], npt.NDArra
     return points, rays @ rot.T
 
 
-def _band_voxels(view: DepthView, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64],
-                 shape: tuple[int, ...], voxel_m: float,
+def _band_voxels(view: DepthView, box: Box, shape: tuple[int, ...], voxel_m: float,
                  offsets: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
     """The linear indices (unique) of the voxels within the truncation band of the view's
     points that lie inside the box."""
     points, rays = _camera_points(view)
-    inside = np.all((points >= lo) & (points <= hi), axis=1)
+    inside = box.holds(points)
     points, rays = points[inside], rays[inside]
+    lo = np.asarray(box.lo, dtype=np.float64)
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
     # In voxel units and float32: this is the hot loop of the fusion.

@@ -82,6 +82,16 @@ def test_depth_outside_the_box_is_dropped() -> None:
     assert float(points[:, 2].min()) >= 0.05 - VOXEL_M
 
 
+def test_a_cylinder_keeps_only_what_lies_near_the_axis() -> None:
+    column = Box(lo=(-0.3, -0.3, -0.3), hi=(0.3, 0.3, 0.3), radius=0.1)
+    points = surface_points(fuse(views_around(12), column))
+    assert len(points) > 0
+    # The kept points' truncation band (3 voxels) reaches a little past the cylinder.
+    assert float(np.hypot(points[:, 0], points[:, 1]).max()) <= 0.1 + 4 * VOXEL_M
+    with pytest.raises(InvalidInput):
+        Box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0), radius=0.0)
+
+
 def test_the_sampled_cloud_is_centred_in_the_unit_ball() -> None:
     points = surface_points(fuse(views_around(12), BOX))
     cloud = sample_cloud(points + np.array([0.5, 0.0, -0.2]), np.random.default_rng(0))
