@@ -3,10 +3,10 @@
 
 - A ``spread`` towel job runs to ``done`` over Zenoh, and its first fitted landmarks are
   those the in-process simulated cell gives for the same seed.
-- Killing the device server mid-fold pauses the job within the liveliness lease plus
-  0.5 s, with ``device_unavailable`` and the device named; no arm command reaches the
-  restarted server before the operator resumes, and the job then finishes (3 trials;
-  ``scripts/fault_soak.py`` runs 20).
+- Killing the device server mid-fold (or freezing it, as a cut cable would) pauses the job
+  within the liveliness lease plus 0.5 s, with ``device_unavailable`` and the device named;
+  no arm command reaches the restarted server before the operator resumes, and the job then
+  finishes (3 kills and a freeze; ``scripts/fault_soak.py`` runs 20 kills).
 - Killing the service mid-motion stops the arm it moved (the device server watches the
   controller's liveliness token), and the restarted service finishes the job.
 """
@@ -106,11 +106,14 @@ def test_a_spread_job_runs_over_zenoh_and_fits_what_the_in_process_cell_fits(
         assert what in log, what
 
 
-@pytest.mark.parametrize("trial", [1, 2, 3])
+@pytest.mark.parametrize(("trial", "freeze"), [(1, False), (2, False), (3, False),
+                                               (4, True)],
+                         ids=["killed-1", "killed-2", "killed-3", "frozen"])
 def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
-    tmp_path: Path, trial: int,
+    tmp_path: Path, trial: int, freeze: bool,
 ) -> None:
-    seen = fault_trial(tmp_path, kill_after_s=0.5 * trial)  # a different moment per trial
+    # A different moment per trial; the last freezes it (a cut cable) instead of killing it.
+    seen = fault_trial(tmp_path, kill_after_s=0.5 * trial, freeze=freeze)
     assert seen.paused_after_s <= PAUSE_BOUND_S, f"paused {seen.paused_after_s:.2f} s after"
     assert seen.paused["pause_reason"] == "device"
     fold = seen.fold_when_paused

@@ -85,6 +85,10 @@ class DeviceServerProcess:
             time.sleep(0.1)
         raise HarnessError(f"device-server not ready in {timeout:.0f} s:\n{self.text()}")
 
+    def freeze(self) -> None:
+        """SIGSTOP: alive but silent, its sockets open (a frozen host, a cut cable)."""
+        os.killpg(self.proc.pid, signal.SIGSTOP)
+
     def kill(self) -> None:
         """SIGKILL, as a crash or a pulled plug would end it."""
         with contextlib.suppress(ProcessLookupError, PermissionError):
@@ -238,10 +242,14 @@ class FaultTrial:
         return next(s for s in self.ended["stages"] if s["stage"] == "fold")
 
 
-def fault_trial(directory: Path, kill_after_s: float) -> FaultTrial:
+def fault_trial(directory: Path, kill_after_s: float, *, freeze: bool = False) -> FaultTrial:
     """Start a device server and a service on it, fold a towel, SIGKILL the device server
     ``kill_after_s`` into the first fold's motion, time the pause, restart the device
-    server, wait a second for any stray command, resume the job and wait for its end."""
+    server, wait a second for any stray command, resume the job and wait for its end.
+
+    With ``freeze`` the device server is SIGSTOPped instead, as a frozen host or a cut cable
+    leaves it: its connections stay open, so only the liveliness lease can tell it is gone.
+    It is killed once the job has paused."""
     devices = DeviceServerDir.create(directory / "devices")
     first = devices.start()
     try:
@@ -251,10 +259,14 @@ def fault_trial(directory: Path, kill_after_s: float) -> FaultTrial:
             job_id = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)["id"]
             first_fold_planned(server, job_id)
             time.sleep(kill_after_s)
-            first.kill()
+            if freeze:
+                first.freeze()
+            else:
+                first.kill()
             killed = time.monotonic()
             paused = server.wait_for_status(job_id, "paused", timeout=30)
             trial = FaultTrial(time.monotonic() - killed, paused, [])
+            first.kill()
             second = devices.start()
             try:
                 wait_alive(server)
