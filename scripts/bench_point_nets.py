@@ -5,8 +5,9 @@ inference time per cloud, and training time, from trained weights files.
         knnnet.pt pointnet.pt deepsets.pt
 
 Accuracy is recomputed on the test split (not read from the record); inference is the
-median over ``--runs`` single clouds, one torch thread and the default threads; training
-time and epochs come from each file's record (``foldcell train`` wrote them).
+median over ``--runs`` single clouds, one torch thread and the default threads; the training
+CPU seconds (all threads) and epochs come from each file's record (``foldcell train`` wrote
+them).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ def main() -> None:
     test = load_split(args.data, "test")
     table = Table(title=f"ModelNet10 test ({len(test.labels)} clouds), this machine's CPU")
     for col in ("network", "test accuracy", "parameters", "ms / cloud (1 thread)",
-                f"ms / cloud ({torch.get_num_threads()} threads)", "epochs", "training s",
-                "s / epoch"):
+                f"ms / cloud ({torch.get_num_threads()} threads)", "epochs",
+                "training CPU s", "CPU s / epoch"):
         table.add_column(col, justify="left" if col == "network" else "right")
     threads = torch.get_num_threads()
     for path in args.weights:
@@ -47,12 +48,12 @@ def main() -> None:
         torch.set_num_threads(threads)
         many = inference_ms(net, test.clouds, args.runs)
         epochs = int(record.get("epochs", 0))
-        seconds = float(record.get("train_seconds", 0.0))
+        seconds = float(record.get("train_cpu_seconds", record.get("train_seconds", 0.0)))
         table.add_row(record["network"], f"{accuracy:.1%}",
                       f"{sum(p.numel() for p in net.parameters()):,}", f"{one:.1f}",
                       f"{many:.1f}", str(epochs), f"{seconds:.0f}",
                       f"{seconds / max(epochs, 1):.0f}")
-    Console().print(table)
+    Console(width=150).print(table)
 
 
 if __name__ == "__main__":
