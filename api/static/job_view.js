@@ -193,6 +193,12 @@ export class JobView {
   }
 
   onEvent(e) {
+    // The job's stream and, once it has ended, the cell's stream both carry this job's
+    // events; a stream that reconnects replays from its own last id. Show each event once.
+    if (typeof e.id === "number") {
+      if (e.id <= (this.lastEventId ?? -1)) return;
+      this.lastEventId = e.id;
+    }
     this.appendLog(e);
     if (e.type === "progress") {
       this.progress[e.data.stage] = e.data.message
