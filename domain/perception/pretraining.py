@@ -28,13 +28,13 @@ import torch
 from torch import Tensor, nn
 
 from domain.perception.knn_net import KnnNet, knn_search
-from domain.perception.point_nets import DeepSets, PointNet
+from domain.perception.network_weights import CONSTRUCTORS
 
 Clouds = npt.NDArray[np.float32]
 """(M, n, 3) float32: M point clouds of n points, centred, in the unit ball."""
 
-NETWORKS: dict[str, Callable[[int], nn.Module]] = {
-    "knnnet": KnnNet, "pointnet": PointNet, "deepsets": DeepSets}
+NETWORKS = CONSTRUCTORS
+"""The trainable networks by name (those a weights file can name)."""
 
 
 @dataclass(frozen=True)
