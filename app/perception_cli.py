@@ -143,6 +143,56 @@ def perceive_spread_cmd(
                   highlight=False)
 
 
+@perceive_cli.command("hanging")
+def perceive_hanging_cmd(
+    views: Annotated[Path, typer.Option(
+        help="Folder of depth PNGs (uint16 mm) and their poses.json (camera_to_world and "
+             "tool_to_world per view).")],
+    svm: Annotated[Path | None, typer.Option(
+        help="Garment SVM file (JSON); default: the shipped one.")] = None,
+    weights: Annotated[Path | None, typer.Option(
+        help="KnnNet weights; default: the shipped ones (ModelNet10).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the point sampling.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Name a hanging garment's category from depth views turned by the wrist (ch. 6): fuse
+    them (TSDF), sample 1024 points, KnnNet's pooled feature, the linear SVM."""
+    import time
+
+    import numpy as np
+
+    from app.hanging_files import load_svm, read_hanging_views
+    from domain.errors import InvalidInput
+    from domain.perception.hanging import HangingClassifier, fuse_hanging
+    from domain.perception.knn_net import KnnNet
+    from domain.perception.network_weights import load_weights, shipped_knnnet
+
+    try:
+        garment_svm = load_svm(svm)  # first: without it nothing can be named
+        net = shipped_knnnet()[0] if weights is None else load_weights(weights)[0]
+        if not isinstance(net, KnnNet):
+            raise InvalidInput(f"{weights} holds a {type(net).__name__}, not a KnnNet")
+        classifier = HangingClassifier(net, garment_svm)
+        seen = fuse_hanging(read_hanging_views(views), np.random.default_rng(seed))
+        start = time.perf_counter()
+        category, probabilities = classifier.classify(seen.cloud)
+        timings = {**seen.timings_ms, "classify": (time.perf_counter() - start) * 1e3}
+    except Exception as exc:
+        raise _fail(exc) from None
+    result = {"category": category,
+              "probabilities": {c: round(p, 4) for c, p in probabilities.items()},
+              "surface_points": len(seen.surface),
+              "timings_ms": {k: round(v, 2) for k, v in timings.items()}}
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table("category", "probability", title=f"a hanging {category}")
+    for name, p in sorted(probabilities.items(), key=lambda kv: -kv[1]):
+        table.add_row(name, f"{p:.3f}")
+    console.print(table)
+    console.print(" ".join(f"{k} {v:.1f} ms" for k, v in timings.items()), highlight=False)
+
+
 @eval_cli.command("spread")
 def eval_spread_cmd(
     dataset: Annotated[Path, typer.Option(help="Folder of annotated spread samples.")],

@@ -21,6 +21,7 @@ from adapters.sim.camera import look_at
 from adapters.sim.cell import TOP_CAMERA_HEIGHT_M, SimCell
 from adapters.sim.ground_truth import project
 from app.bootstrap import sim_cell
+from app.hanging_files import POSES_FILE
 from app.settings import Settings
 from domain.errors import InvalidInput
 from domain.frames import RgbdFrame
@@ -154,16 +155,24 @@ def _hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float) -> Pa
     return _write_json(stem, meta)
 
 
-def _wrist_views(cell: SimCell, arm: str, stem: Path, step_deg: float) -> list[dict[str, Any]]:
-    views = []
-    for k, (deg, frame, position, orientation) in enumerate(cell.wrist_views(arm, step_deg)):
-        path = stem.with_name(f"{stem.name}_view{k:02d}_depth.png")
+def _wrist_views(cell: SimCell, arm: str, stem: Path, step_deg: float) -> str:
+    """The views in a folder of their own, as ``foldcell perceive hanging --views`` reads them:
+    ``poses.json`` and one depth PNG (uint16 mm, 0 missing) per view."""
+    folder = stem.with_name(f"{stem.name}_views")
+    folder.mkdir(exist_ok=True)
+    views: list[dict[str, Any]] = []
+    intrinsics: dict[str, float] = {}
+    for k, (deg, frame, tool_to_world) in enumerate(cell.wrist_views(arm, step_deg)):
+        path = folder / f"{k:02d}_depth.png"
         _write_depth(path, frame)
+        i = frame.intrinsics
+        intrinsics = {"fx": i.fx, "fy": i.fy, "cx": i.cx, "cy": i.cy}
         views.append({"depth": path.name, "wrist_deg": deg,
                       "camera_to_world": frame.camera_to_world.tolist(),
-                      "gripper_position": list(position),
-                      "gripper_orientation": list(orientation)})
-    return views
+                      "tool_to_world": tool_to_world.tolist()})
+    (folder / POSES_FILE).write_text(json.dumps({"intrinsics": intrinsics, "views": views},
+                                                indent=1))
+    return folder.name
 
 
 def _empty_sample(cell: SimCell, stem: Path, seed: int) -> Path:

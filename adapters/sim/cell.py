@@ -33,6 +33,7 @@ from adapters.sim.world import (
     PANDA_ARM_JOINTS,
     PANDA_FINGER_JOINTS,
     PANDA_HAND_LINK,
+    PANDA_TCP_LINK,
     SimWorld,
 )
 from domain.cell import Cell
@@ -49,7 +50,14 @@ whole of the 1.6 x 1.0 m table, and a garment on it, is in view."""
 FIELD_HALF_DEPTH_M = 0.38
 WRIST_JOINT = 6  # the Panda's last joint
 WRIST_FORCE_NM = 12.0
-WRIST_SETTLE_STEPS = 60  # a quarter of a second for the hanging garment to stop swinging
+WRIST_SETTLE_STEPS = 60
+"""Physics steps (a quarter of a second) per 10° view: 0.17 s of turning, then a rest."""
+WRIST_START_SETTLE_STEPS = 720
+"""Three seconds at the first view, for the swing of the turn there (up to 330°) to die away."""
+WRIST_SPEED_RAD_S = 1.0
+"""How fast the wrist turns. At full motor speed the jerk at each step set the garment
+swinging for seconds; at 1 rad/s a towel's vertices stayed within 1-2 cm RMS of where they
+hang in the hand's frame from view to view (0.5 rad/s did no better)."""
 # It sees from 6 cm to 1.24 m above the table at the hanging point (half-height 0.59 m).
 HANGING_CAMERA_DISTANCE_M = 1.4
 HANGING_CAMERA_HEIGHT_M = 0.65
@@ -215,25 +223,31 @@ class SimCell:
         return pose
 
     def wrist_views(self, arm: str, step_deg: float, limit_deg: float = 165.0
-                    ) -> list[tuple[float, RgbdFrame, tuple[float, ...], tuple[float, ...]]]:
+                    ) -> list[tuple[float, RgbdFrame, Transform]]:
         """Turn ``arm``'s last joint from -``limit_deg`` to ``limit_deg`` in ``step_deg``
         steps, letting the held garment settle, and capture the hanging camera at each
-        (thesis §6.1: 10° steps). Returns (wrist angle °, frame, gripper position,
-        gripper orientation) per view; the wrist goes back where it was."""
+        (thesis §6.1: 10° steps; the Panda's last joint turns ±166°, so 34 views, not 36).
+        Returns (wrist angle °, frame, tool_to_world (4, 4) of the tool centre point) per
+        view; the wrist goes back where it was."""
         cid, body = self.world.cid, self.world.arms[arm]
         start = p.getJointState(body, WRIST_JOINT, physicsClientId=cid)[0]
         views = []
-        for deg in np.arange(-limit_deg, limit_deg + 1e-9, step_deg):
+        for k, deg in enumerate(np.arange(-limit_deg, limit_deg + 1e-9, step_deg)):
             p.setJointMotorControl2(body, WRIST_JOINT, p.POSITION_CONTROL,
                                     targetPosition=math.radians(float(deg)),
-                                    force=WRIST_FORCE_NM, physicsClientId=cid)
-            self.world.step(WRIST_SETTLE_STEPS)
+                                    force=WRIST_FORCE_NM, maxVelocity=WRIST_SPEED_RAD_S,
+                                    physicsClientId=cid)
+            self.world.step(WRIST_START_SETTLE_STEPS if k == 0 else WRIST_SETTLE_STEPS)
             frame = self.cameras["hanging"].capture()
-            hand = p.getLinkState(body, PANDA_HAND_LINK, computeForwardKinematics=True,
+            tool = p.getLinkState(body, PANDA_TCP_LINK, computeForwardKinematics=True,
                                   physicsClientId=cid)
-            views.append((float(deg), frame, tuple(hand[4]), tuple(hand[5])))
+            tool_to_world = np.eye(4)
+            tool_to_world[:3, :3] = np.array(p.getMatrixFromQuaternion(tool[5])).reshape(3, 3)
+            tool_to_world[:3, 3] = tool[4]
+            views.append((float(deg), frame, tool_to_world))
         p.setJointMotorControl2(body, WRIST_JOINT, p.POSITION_CONTROL, targetPosition=start,
-                                force=WRIST_FORCE_NM, physicsClientId=cid)
+                                force=WRIST_FORCE_NM, maxVelocity=WRIST_SPEED_RAD_S,
+                                physicsClientId=cid)
         return views
 
     def camera_at(self, camera_to_world: Transform, seed: int = 0) -> SimCamera:

@@ -41,10 +41,13 @@ if TYPE_CHECKING:
 
 SETTLE_STEPS = 240
 TABLE_MARGIN_M = 0.03
-HANG_HEIGHT_M = 1.15
-"""The tool height a garment hangs from: as high as both arms reach over the hanging point
-(with the tool pointing anywhere), so that a shirt held by a sleeve's end clears the table."""
-HANG_POINT = (0.0, -0.15)  # where, above the table, garments hang for classification
+HANG_HEIGHT_M = 1.125
+"""The tool height a garment hangs from: 2.5 cm under the highest that both arms reach over
+the hanging point with the tool pointing down, so that the last joint turns the garment about
+the vertical (thesis §6.1)."""
+HANG_POINT = (0.0, -0.35)
+"""Where, above the table, garments hang for classification: nearer the arms' bases than the
+table's middle, where a tool pointing down reaches 8 cm higher (1.15 against 1.07 m)."""
 MAX_GRASP_TRIES = 40
 HANG_TRIES = 3
 LIFT_SPEED_M_S = 0.4  # faster, the cloth lags the gripper and explodes
@@ -241,9 +244,11 @@ class SimWorkspace(Workspace):
         dt = self.world.config.time_step_s
         steps = max(1, math.ceil(float(np.linalg.norm(target - begin)) / LIFT_SPEED_M_S / dt))
         for k in range(1, steps + 1):
-            # A garment hangs the same whichever way the hand points: reach for height.
+            # Pointing down, the last joint's axis is vertical: turning it turns the garment
+            # in front of the hanging camera. (Pointing anywhere reached 8 cm higher, but
+            # the axis came out near horizontal, and the wrist only twisted the cloth.)
             _teleport_tool(self.world, arm_name, tuple(begin + (target - begin) * k / steps),
-                           keep_fingers=True, pointing_down=False)
+                           keep_fingers=True)
             self.world.step()
 
     def garment_shape(self, category: GarmentCategory, rng: np.random.Generator

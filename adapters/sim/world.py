@@ -22,6 +22,7 @@ import pybullet_data
 
 from adapters.sim import textures
 from adapters.sim.config import SimConfig
+from adapters.sim.grip_torsion import GripTorsion
 from domain.errors import DeviceUnavailable, InvalidInput
 from domain.planning.gfold import TOOL_DOWN
 
@@ -49,6 +50,9 @@ class SimWorld:
         self.cloth_rest: dict[int, np.ndarray] = {}  # body → (V, 3) its vertices as laid out
         self._cloth_args: dict[int, dict[str, Any]] = {}  # body → how add_cloth loaded it
         self._anchors: dict[int, int] = {}  # anchor constraint → the cloth it holds
+        # anchor constraint → (rigid body, link, cloth vertex), for those on an arm
+        self._arm_anchors: dict[int, tuple[int, int, int]] = {}
+        self.torsion = GripTorsion()
         # Run with a cloth's body when a gripper lets go of it and nothing else holds it.
         self.let_go_hooks: list[Callable[[int], None]] = []
         self._assets: tempfile.TemporaryDirectory[str] | None = None
@@ -128,11 +132,21 @@ class SimWorld:
         cid = self.cid
         for _ in range(n):
             p.stepSimulation(physicsClientId=cid)
+            if self._arm_anchors:
+                self.torsion.after_step(cid, self._holders())
             self.sim_time_s += self.config.time_step_s
             if self.tick_hooks and self.sim_time_s >= self._next_tick_s:
                 self._next_tick_s = self.sim_time_s + self.tick_every_s
                 for hook in self.tick_hooks:
                     hook()
+
+    def _holders(self) -> dict[int, dict[tuple[int, int], list[int]]]:
+        """cloth → (arm body, link) → the cloth's vertices anchored to it."""
+        holders: dict[int, dict[tuple[int, int], list[int]]] = {}
+        for anchor, (body, link, vertex) in self._arm_anchors.items():
+            cloth = self._anchors[anchor]
+            holders.setdefault(cloth, {}).setdefault((body, link), []).append(vertex)
+        return holders
 
     def command_done(self) -> None:
         """A command has finished: run the command hooks."""
@@ -268,11 +282,14 @@ class SimWorld:
         anchor = int(p.createSoftBodyAnchor(cloth, int(vertex), body, link,
                                             physicsClientId=self.cid))
         self._anchors[anchor] = cloth
+        if body in self.arms.values():
+            self._arm_anchors[anchor] = (body, link, int(vertex))
         return anchor
 
     def remove_anchor(self, anchor: int) -> int | None:
         """Remove an anchor made by :meth:`anchor`; returns the cloth it held."""
         cloth = self._anchors.pop(anchor, None)
+        self._arm_anchors.pop(anchor, None)
         p.removeConstraint(anchor, physicsClientId=self.cid)
         return cloth
 
@@ -309,6 +326,8 @@ class SimWorld:
         self.cloth_rest.clear()
         self._cloth_args.clear()
         self._anchors.clear()
+        self._arm_anchors.clear()
+        self.torsion.forget()
 
     def cloth_vertices(self, body: int) -> np.ndarray:
         """(V, 3) world positions in metres of a cloth's simulated vertices."""

@@ -13,10 +13,11 @@ the garment's, which turns with the wrist; the poses come from the wrist angle.
 The thesis used KinFu on a GPU over a 256³ grid of 2 m (7.8 mm voxels) and tracked the
 sensor by ICP. Here the grid keeps the same 7.8 mm voxels, but only over the box the depth is
 kept in (the garment's, below the gripper): the voxels outside it could never hold a surface.
-Each view updates only the voxels within the truncation band of its measured surface, found
-by stepping along each pixel's ray, and each of those voxels gets the projective TSDF of its
-own centre (KinectFusion's update), so the result is the full-grid fusion's, restricted to
-where it is not empty.
+Only the voxels within the truncation band of some view's measured surface (found by stepping
+along each pixel's ray) can hold a zero crossing; those are the grid kept, and every view
+updates each of them with the projective TSDF of its centre (KinectFusion's update, +1 in
+front of the surface), so the result is the full-grid fusion's, restricted to where a surface
+can be.
 """
 
 from __future__ import annotations
@@ -104,12 +105,17 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
     mu = truncation_voxels * voxel_m
     # Steps along each ray, in half voxels, so that no voxel of the band is stepped over.
     offsets = np.arange(-mu, mu + 1e-9, voxel_m / 2)
+    mark = np.zeros(int(np.prod(shape)), dtype=bool)
     for view in views:
-        voxels = _band_voxels(view, box, shape, voxel_m, offsets)
-        if voxels.size == 0:
-            continue
-        sdf = _projective_sdf(view, origin, voxel_m, shape, voxels)
-        # KinectFusion: a voxel far behind the surface (sdf < -μ) is not updated (unseen).
+        _mark_band(view, box, voxel_m, offsets, mark.reshape(shape))
+    voxels = np.flatnonzero(mark)
+    centres = (origin + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
+               ).astype(np.float32)
+    for view in views:
+        sdf = _projective_sdf(view, centres)
+        # KinectFusion: a voxel far behind the surface (sdf < -μ) is not updated (unseen);
+        # one in front of it is, with +1, so that what stood there in another view only (the
+        # other arm, swept round by the garment's turning frame) is carved away.
         keep = np.isfinite(sdf) & (sdf >= -mu)
         tsdf_sum[voxels[keep]] += np.minimum(1.0, sdf[keep] / mu)
         weight[voxels[keep]] += 1.0
@@ -119,63 +125,75 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
                       weight.reshape(shape).astype(np.float32))
 
 
-def _camera_points(view: DepthView) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def _camera_points(view: DepthView, box: Box
+                   ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The measured points (P, 3) in the garment's frame and the unit rays (P, 3) through
-    them, of every pixel with depth."""
-    depth = np.asarray(view.depth, dtype=np.float64)
+    them, of the pixels with depth inside the box (only the image rectangle and the depth
+    range the box's corners project to are looked at: most of a view is elsewhere)."""
+    depth = np.asarray(view.depth)
     if depth.ndim != 2:
         raise InvalidInput(f"a depth map must be (H, W), got {depth.shape}")
-    ys, xs = np.nonzero(np.isfinite(depth) & (depth > 0))
-    z = depth[ys, xs]
     k = view.intrinsics
+    corners = np.array(np.meshgrid(*zip(box.lo, box.hi, strict=True))).reshape(3, -1).T
+    to_camera = np.linalg.inv(view.camera_to_object)
+    cam_corners = corners @ to_camera[:3, :3].T + to_camera[:3, 3]
+    h, w = depth.shape
+    x0, y0, x1, y1 = 0, 0, w, h
+    if (cam_corners[:, 2] > 1e-6).all():  # else the box reaches behind the camera: look at all
+        u = k.fx * cam_corners[:, 0] / cam_corners[:, 2] + k.cx
+        v = k.fy * cam_corners[:, 1] / cam_corners[:, 2] + k.cy
+        x0, x1 = int(np.clip(np.floor(u.min()), 0, w)), int(np.clip(np.ceil(u.max()) + 1, 0, w))
+        y0, y1 = int(np.clip(np.floor(v.min()), 0, h)), int(np.clip(np.ceil(v.max()) + 1, 0, h))
+    near, far = float(cam_corners[:, 2].min()), float(cam_corners[:, 2].max())
+    crop = depth[y0:y1, x0:x1]
+    with np.errstate(invalid="ignore"):
+        ys, xs = np.nonzero((crop >= near) & (crop <= far))
+    z = crop[ys, xs].astype(np.float64)
+    xs, ys = xs + x0, ys + y0
     cam = np.column_stack([(xs - k.cx) / k.fx * z, (ys - k.cy) / k.fy * z, z])
     rot, t = view.camera_to_object[:3, :3], view.camera_to_object[:3, 3]
     points = cam @ rot.T + t
     rays = cam / np.linalg.norm(cam, axis=1, keepdims=True)
-    return points, rays @ rot.T
-
-
-def _band_voxels(view: DepthView, box: Box, shape: tuple[int, ...], voxel_m: float,
-                 offsets: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
-    """The linear indices (unique) of the voxels within the truncation band of the view's
-    points that lie inside the box."""
-    points, rays = _camera_points(view)
     inside = box.holds(points)
-    points, rays = points[inside], rays[inside]
-    lo = np.asarray(box.lo, dtype=np.float64)
+    return points[inside], (rays @ rot.T)[inside]
+
+
+def _mark_band(view: DepthView, box: Box, voxel_m: float, offsets: npt.NDArray[np.float64],
+               mark: npt.NDArray[np.bool_]) -> None:
+    """Set in ``mark`` (the grid's shape) the voxels within the truncation band of the view's
+    points that lie inside the box."""
+    points, rays = _camera_points(view, box)
     if len(points) == 0:
-        return np.zeros(0, dtype=np.int64)
+        return
+    lo = np.asarray(box.lo, dtype=np.float64)
     # In voxel units and float32: this is the hot loop of the fusion.
     base = ((points - lo) / voxel_m).astype(np.float32)
     step = (rays / voxel_m).astype(np.float32)
-    dims = np.asarray(shape)
-    mark = np.zeros(int(np.prod(dims)), dtype=bool)
+    dims = np.asarray(mark.shape)
+    flat = mark.reshape(-1)
     strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
     for offset in offsets.astype(np.float32):
         ijk = np.rint(base + offset * step).astype(np.int64)
         ok = ((ijk >= 0) & (ijk < dims)).all(axis=1)
         # Each voxel once: a mark in a grid-sized mask is cheaper than sorting the samples.
-        mark[ijk[ok] @ strides] = True
-    return np.flatnonzero(mark)
+        flat[ijk[ok] @ strides] = True
 
 
-def _projective_sdf(view: DepthView, origin: npt.NDArray[np.float64], voxel_m: float,
-                    shape: tuple[int, ...], voxels: npt.NDArray[np.int64]
-                    ) -> npt.NDArray[np.float64]:
-    """The signed distance along the optical axis from each voxel's centre to the surface
-    the view measured at its pixel (positive in front); NaN where there is none."""
-    centres = origin + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
-    world_to_camera = np.linalg.inv(view.camera_to_object)
-    cam = centres @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
+def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
+                    ) -> npt.NDArray[np.float32]:
+    """The signed distance along the optical axis from each voxel centre (N, 3) to the
+    surface the view measured at its pixel (positive in front); NaN where there is none."""
+    object_to_camera = np.linalg.inv(view.camera_to_object).astype(np.float32)
+    cam = centres @ object_to_camera[:3, :3].T + object_to_camera[:3, 3]
     k = view.intrinsics
-    out = np.full(len(voxels), np.nan)
-    front = cam[:, 2] > 1e-6
-    u = np.rint(k.fx * cam[front, 0] / cam[front, 2] + k.cx).astype(np.int64)
-    v = np.rint(k.fy * cam[front, 1] / cam[front, 2] + k.cy).astype(np.int64)
+    out = np.full(len(centres), np.nan, dtype=np.float32)
+    front = np.flatnonzero(cam[:, 2] > 1e-6)
+    z = cam[front, 2]
+    u = np.rint(k.fx * cam[front, 0] / z + k.cx).astype(np.int64)
+    v = np.rint(k.fy * cam[front, 1] / z + k.cy).astype(np.int64)
     h, w = view.depth.shape
     seen = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    idx = np.flatnonzero(front)[seen]
-    out[idx] = view.depth[v[seen], u[seen]].astype(np.float64) - cam[idx, 2]
+    out[front[seen]] = view.depth[v[seen], u[seen]] - z[seen]
     return out
 
 

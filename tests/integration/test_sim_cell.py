@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 import pytest
 
-from adapters.sim.cell import SimCell
+from adapters.sim.cell import WRIST_FORCE_NM, WRIST_JOINT, WRIST_SPEED_RAD_S, SimCell
 from adapters.sim.config import SimConfig
+from adapters.sim.grip_torsion import patch_turn
 from adapters.sim.ground_truth import project
-from adapters.sim.world import GRIPPER_DOWN
+from adapters.sim.world import GRIPPER_DOWN, PANDA_HAND_LINK
 from domain.errors import InvalidInput
 from domain.garments import GarmentCategory
 from domain.geometry import Pose
@@ -86,8 +89,8 @@ def test_a_hanging_garment_hangs_from_the_gripper_in_view_of_the_hanging_camera(
 
 
 def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(sim):
-    rng_state = np.random.default_rng(11).bit_generator.state
-    sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(11), by_lowest=False)
+    rng_state = np.random.default_rng(13).bit_generator.state
+    sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(13), by_lowest=False)
     verts = sim.workspace.garments[0].vertices(sim.world)
     # The lowest few, lowest first: the very lowest may lie where no gripper reaches it
     # laid flat (here it does not), and the next is taken.
@@ -139,3 +142,45 @@ def test_the_real_tshirt_mesh_can_stand_in_for_sampled_tshirts():
         assert mask.sum() > 5000
         landmarks = cell.truth.landmarks_image(frame)
         assert len(landmarks) == 10
+
+
+def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands_frame(sim):
+    """What the views of thesis §6.1 rest on: turned by the wrist, the held garment turns
+    with the hand (a point anchor alone lets it spin), so that its views agree once put in
+    the hand's frame."""
+    sim.workspace.hang(GarmentCategory.TOWEL, np.random.default_rng(3), by_lowest=False)
+    held = sim.truth.grasped_point()
+    assert held is not None
+    cid, body = sim.world.cid, sim.world.arms[held[0]]
+    cloth = sim.world.cloths[0]
+
+    def hand() -> tuple[np.ndarray, np.ndarray]:
+        state = p.getLinkState(body, PANDA_HAND_LINK, computeForwardKinematics=True,
+                               physicsClientId=cid)
+        return np.array(state[4]), np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+
+    sim.world.step(480)
+    position, start_rotation = hand()
+    assert start_rotation[2, 2] < -0.99  # pointing down: the last joint turns about the vertical
+    before_world = sim.world.cloth_vertices(cloth) - position
+    before_hand = before_world @ start_rotation
+    start = p.getJointState(body, WRIST_JOINT, physicsClientId=cid)[0]
+    quarter = -math.pi / 2 if start > 0 else math.pi / 2  # away from the joint's limit
+    p.setJointMotorControl2(body, WRIST_JOINT, p.POSITION_CONTROL,
+                            targetPosition=start + quarter, force=WRIST_FORCE_NM,
+                            maxVelocity=WRIST_SPEED_RAD_S, physicsClientId=cid)
+    sim.world.step(480)
+    turns, moved = [], []
+    for _ in range(8):  # the towel still twists to and fro about the grip: look at it a while
+        sim.world.step(120)
+        position, rotation = hand()
+        after_world = sim.world.cloth_vertices(cloth) - position
+        turns.append(math.degrees(patch_turn(before_world[:, :2], after_world[:, :2])))
+        moved.append(np.sqrt((((after_world @ rotation) - before_hand) ** 2).sum(axis=1).mean()))
+    turn = rotation @ start_rotation.T
+    hand_turn = math.degrees(math.atan2(turn[1, 0], turn[0, 0]))
+    assert abs(abs(hand_turn) - 90.0) < 5.0
+    # Seen from above, the garment turned as the hand did (a quarter turn), and in the hand's
+    # frame it hangs within a few centimetres of where it did.
+    assert abs(float(np.mean(turns)) - hand_turn) < 15.0
+    assert float(np.median(moved)) < 0.04

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from app.hanging_files import read_hanging_views
 from app.settings import load_settings
 from app.sim_tools import dataset, mix_order, parse_mix, snapshot
 from domain.errors import InvalidInput
@@ -43,11 +44,16 @@ def test_a_hanging_sample_has_depth_views_around_the_wrist(settings, tmp_path):
                           wrist_step_deg=110.0)
     meta = json.loads(meta_path.read_text())
     assert meta["grasped"]["arm"] in ("left", "right")
-    assert len(meta["views"]) == 4  # -165, -55, 55, 165 degrees
-    for view in meta["views"]:
-        depth = cv2.imread(str(tmp_path / view["depth"]), cv2.IMREAD_UNCHANGED)
-        assert (depth > 0).sum() > 1000
-        assert np.array(view["camera_to_world"]).shape == (4, 4)
+    # The views are a folder that ``perceive hanging --views`` reads as it is.
+    views = read_hanging_views(tmp_path / meta["views"])
+    assert len(views) == 4  # -165, -55, 55, 165 degrees
+    for view in views:
+        assert np.isfinite(view.depth).sum() > 1000
+        assert view.tool_to_world[2, 2] < -0.99  # the tool points down: it turns the garment
+    # The tool centre stays put while the wrist turns; the tool's x axis turns with it.
+    tools = np.array([v.tool_to_world for v in views])
+    assert np.ptp(tools[:, :3, 3], axis=0).max() < 0.01
+    assert abs(float(tools[0, :3, 0] @ tools[-1, :3, 0])) < 0.99
 
 
 def test_empty_table_images_show_no_garment_and_mask_the_table(settings, tmp_path):

@@ -1,0 +1,133 @@
+"""A hanging garment seen while the holding wrist turns it, fused into the cloud that KnnNet
+and the SVM classify (thesis ch. 6).
+
+    views = [HangingView(depth, intrinsics, camera_to_world, tool_to_world), ...]
+    seen = fuse_hanging(views, rng)          # seen.cloud (1024, 3) in the unit ball
+    category, probabilities = HangingClassifier(net, svm).classify(seen.cloud)
+
+Frames: the garment's frame has its origin at the tool centre point and turns with the tool;
+its z axis is the tool's reversed (up, for a tool pointing down) and its x axis the tool's.
+A hanging garment turned by the last joint keeps (nearly) still in it, so the camera's pose
+in it, ``inv(tool_to_world @ GARMENT_IN_TOOL) @ camera_to_world``, comes from the wrist angle
+through the arm's kinematics (thesis §6.1). The thesis tracked the camera by KinFu's ICP
+instead; we take the poses as they come and do not refine them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from domain.errors import InvalidInput
+from domain.frames import DepthImage, Intrinsics, Transform
+from domain.perception.garment_svm import GarmentSvm
+from domain.perception.knn_net import KnnNet
+from domain.perception.tsdf import Box, DepthView, Points3, fuse, sample_cloud, surface_points
+
+GARMENT_IN_TOOL: Transform = np.diag([1.0, -1.0, -1.0, 1.0])
+"""The garment's frame in the tool's: the same origin, z reversed (a half turn about x)."""
+
+HANGING_BOX = Box(lo=(-0.45, -0.45, -1.1), hi=(0.45, 0.45, -0.02), radius=0.45)
+"""The depth kept (thesis §6.1: a cylinder below the gripper), in the garment's frame: from
+2 cm under the fingertips down to 2.5 cm over the table for a tool 1.125 m above it, 45 cm
+round (a shirt held by a sleeve's end spreads 70-80 cm)."""
+
+
+@dataclass(frozen=True)
+class HangingView:
+    """One depth map (H, W) metres (NaN missing) of the hanging camera, its intrinsics, and
+    the camera's and the tool's poses in the world (4, 4) when it was taken."""
+
+    depth: DepthImage
+    intrinsics: Intrinsics
+    camera_to_world: Transform
+    tool_to_world: Transform
+
+    def __post_init__(self) -> None:
+        if np.asarray(self.depth).ndim != 2:
+            raise InvalidInput(f"a depth map must be (H, W), got {np.shape(self.depth)}")
+        for name in ("camera_to_world", "tool_to_world"):
+            pose = np.asarray(getattr(self, name))
+            if pose.shape != (4, 4) or not np.isfinite(pose).all():
+                raise InvalidInput(f"{name} must be a finite 4x4 transform")
+
+
+@dataclass
+class HangingCloud:
+    """What :func:`fuse_hanging` saw: the fused surface (M, 3) m in the garment's frame, the
+    sampled cloud (1024, 3) (centred, unit ball) and milliseconds per step."""
+
+    surface: Points3
+    cloud: npt.NDArray[np.float32]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def garment_views(views: Sequence[HangingView]) -> list[DepthView]:
+    """Each view with its camera's pose in the garment's frame (thesis §6.1: poses from the
+    wrist angle)."""
+    out = []
+    for view in views:
+        garment_to_world = np.asarray(view.tool_to_world, dtype=np.float64) @ GARMENT_IN_TOOL
+        camera_to_garment: Transform = np.linalg.solve(
+            garment_to_world, np.asarray(view.camera_to_world, dtype=np.float64)
+        ).astype(np.float64)
+        out.append(DepthView(np.asarray(view.depth, dtype=np.float32), view.intrinsics,
+                             camera_to_garment))
+    return out
+
+
+def fuse_hanging(views: Sequence[HangingView], rng: np.random.Generator,
+                 box: Box = HANGING_BOX) -> HangingCloud:
+    """Fuse the views into a TSDF in the garment's frame, keep its zero crossings, and sample
+    the cloud KnnNet takes (thesis §6.1)."""
+    if not views:
+        raise InvalidInput("no views of the hanging garment")
+    start = time.perf_counter()
+    volume = fuse(garment_views(views), box)
+    fused = time.perf_counter()
+    surface = surface_points(volume)
+    extracted = time.perf_counter()
+    cloud = sample_cloud(surface, rng)
+    done = time.perf_counter()
+    return HangingCloud(surface, cloud, {"fuse": (fused - start) * 1e3,
+                                         "surface": (extracted - fused) * 1e3,
+                                         "sample": (done - extracted) * 1e3})
+
+
+class HangingClassifier:
+    """KnnNet's frozen convolutional part and pooling (thesis eq. 6.8), then the linear SVM of
+    §6.7."""
+
+    def __init__(self, net: KnnNet, svm: GarmentSvm) -> None:
+        if len(svm.mean) != net.feature_size:
+            raise InvalidInput(f"the SVM takes {len(svm.mean)}-D features; the network gives "
+                               f"{net.feature_size}")
+        self.net = net.eval()
+        self.svm = svm
+
+    def features(self, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        """The pooled features (B, 512) of ``clouds`` (B, N, 3)."""
+        return cloud_features(self.net, clouds)
+
+    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        """The category of one cloud (N, 3) and every category's probability."""
+        probabilities = self.svm.probabilities(self.features(cloud[None]))[0]
+        best = int(np.argmax(probabilities))
+        return self.svm.classes[best], {c: float(p) for c, p in
+                                        zip(self.svm.classes, probabilities, strict=True)}
+
+
+def cloud_features(net: KnnNet, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """KnnNet's pooled features (B, 512) of ``clouds`` (B, N, 3), in inference mode."""
+    clouds = np.asarray(clouds, dtype=np.float32)
+    if clouds.ndim != 3 or clouds.shape[2] != 3:
+        raise InvalidInput(f"clouds must be (B, N, 3), got {clouds.shape}")
+    net.eval()
+    with torch.inference_mode():
+        out: npt.NDArray[np.float32] = net.features(torch.from_numpy(clouds)).numpy()
+    return out

@@ -1,0 +1,90 @@
+"""``foldcell perceive hanging --views DIR``: a folder of depth views and their poses in, the
+category out (thesis ch. 6), with the shipped KnnNet and an SVM trained on fused clouds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from app.cli import cli
+from app.hanging_files import POSES_FILE
+from domain.perception.garment_svm import GarmentSvm, fit_svm
+from domain.perception.hanging import HangingView, cloud_features, fuse_hanging
+from domain.perception.network_weights import shipped_knnnet
+from tests.support.hanging_scenes import BOX, K, views
+
+runner = CliRunner()
+
+
+def ball(radius: float) -> list[tuple[np.ndarray, float]]:
+    return [(np.array([0.05, 0.0, -0.4]), radius)]
+
+
+def stick(radius: float) -> list[tuple[np.ndarray, float]]:
+    """Balls in a line down from the grip: a long, narrow hanging thing."""
+    return [(np.array([0.0, 0.0, -0.15 - z]), radius) for z in np.arange(0.0, 0.5, radius)]
+
+
+def write_views(folder: Path, seen: list[HangingView]) -> Path:
+    folder.mkdir()
+    entries = []
+    for n, view in enumerate(seen):
+        mm = np.where(np.isfinite(view.depth), np.round(view.depth * 1000), 0).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{n:02d}_depth.png"), mm)
+        entries.append({"depth": f"{n:02d}_depth.png",
+                        "camera_to_world": view.camera_to_world.tolist(),
+                        "tool_to_world": view.tool_to_world.tolist()})
+    intrinsics = {"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}
+    (folder / POSES_FILE).write_text(json.dumps({"intrinsics": intrinsics, "views": entries}))
+    return folder
+
+
+def test_a_hanging_shape_is_named_from_its_views(tmp_path):
+    net, _ = shipped_knnnet()
+    rng = np.random.default_rng(0)
+    clouds, labels, items = [], [], []
+    for name, shape in (("ball", ball), ("stick", stick)):
+        for radius in (0.06, 0.08, 0.1):  # three items of each
+            seen = fuse_hanging(views(20.0, shape(radius)), rng, BOX)
+            clouds.append(seen.cloud)
+            labels.append(name)
+            items.append(f"{name}-{radius}")
+    svm, _ = fit_svm(cloud_features(net, np.stack(clouds)), np.array(labels), np.array(items))
+    (tmp_path / "svm.json").write_text(json.dumps(svm.to_json()))
+    folder = write_views(tmp_path / "views", views(10.0, stick(0.07)))
+    result = runner.invoke(cli, ["perceive", "hanging", "--views", str(folder),
+                                 "--svm", str(tmp_path / "svm.json"), "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["category"] == "stick"
+    assert out["probabilities"]["stick"] > out["probabilities"]["ball"]
+    assert sum(out["probabilities"].values()) == pytest.approx(1.0, abs=1e-3)
+    assert set(out["timings_ms"]) == {"fuse", "surface", "sample", "classify"}
+
+
+def test_without_a_trained_svm_or_with_a_broken_folder_it_says_what_is_missing(tmp_path):
+    result = runner.invoke(cli, ["perceive", "hanging", "--views", str(tmp_path)])
+    assert result.exit_code == 1
+    assert "weights_unavailable" in result.stderr
+    (tmp_path / "svm.json").write_text("{}")
+    result = runner.invoke(cli, ["perceive", "hanging", "--views", str(tmp_path), "--svm",
+                                 str(tmp_path / "svm.json")])
+    assert result.exit_code == 1
+    assert "not an SVM record" in result.stderr
+    untrained = GarmentSvm(("ball", "stick"), np.zeros(512), np.ones(512), np.zeros((2, 512)),
+                           np.zeros(2), 1.0)
+    (tmp_path / "svm.json").write_text(json.dumps(untrained.to_json()))
+    svm = ["--svm", str(tmp_path / "svm.json")]
+    result = runner.invoke(cli, ["perceive", "hanging", "--views", str(tmp_path), *svm])
+    assert result.exit_code == 2  # unreadable: no poses.json
+    assert "no poses.json" in result.stderr
+    (tmp_path / POSES_FILE).write_text(json.dumps({"intrinsics": {"fx": 1, "fy": 1, "cx": 0,
+                                                                  "cy": 0}, "views": [{}]}))
+    result = runner.invoke(cli, ["perceive", "hanging", "--views", str(tmp_path), *svm])
+    assert result.exit_code == 1
+    assert "view 0: needs depth" in result.stderr

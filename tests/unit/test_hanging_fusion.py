@@ -1,0 +1,39 @@
+"""A hanging garment's views, turned by the wrist, fused in the garment's frame (thesis §6.1):
+a ball hung off the tool's axis, seen by a stationary camera while the tool turns, with a
+stationary ball beside it (as the other arm stands beside a hanging garment), and a wall
+behind them both (as the cell stands behind: carving needs something seen through the
+empty space; a pixel with no depth says nothing about it, as in KinectFusion)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from domain.errors import InvalidInput
+from domain.perception.hanging import HangingView, fuse_hanging
+from domain.perception.tsdf import VOXEL_M
+from tests.support.hanging_scenes import BOX, HUNG, HUNG_RADIUS, K, views
+
+
+def test_the_hung_ball_is_fused_whole_and_what_stood_still_is_carved_away():
+    seen = fuse_hanging(views(), np.random.default_rng(0), BOX)
+    off = np.abs(np.linalg.norm(seen.surface - HUNG, axis=1) - HUNG_RADIUS)
+    # The stationary ball, swept round the tool's axis in the garment's frame, would make a
+    # ring of surface there: all but a few stray crossings of it are carved away.
+    assert np.mean(off < 1.5 * VOXEL_M) > 0.98
+    # The whole ball, not a cap of it: its surface seen from every side.
+    directions = (seen.surface[off < 1.5 * VOXEL_M] - HUNG) / HUNG_RADIUS
+    assert directions.min(axis=0)[:2] == pytest.approx([-1, -1], abs=0.15)
+    assert directions.max(axis=0)[:2] == pytest.approx([1, 1], abs=0.15)
+    assert seen.cloud.shape == (1024, 3)
+    assert np.linalg.norm(seen.cloud, axis=1).max() == pytest.approx(1.0)
+    assert set(seen.timings_ms) == {"fuse", "surface", "sample"}
+
+
+def test_views_without_poses_or_depth_are_refused():
+    with pytest.raises(InvalidInput, match="no views"):
+        fuse_hanging([], np.random.default_rng(0))
+    with pytest.raises(InvalidInput, match="tool_to_world"):
+        HangingView(np.zeros((4, 4), np.float32), K, np.eye(4), np.full((4, 4), np.nan))
+    with pytest.raises(InvalidInput, match="depth map"):
+        HangingView(np.zeros(4, np.float32), K, np.eye(4), np.eye(4))
