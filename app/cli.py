@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+import app.hanging_cli  # noqa: F401  (registers eval hanging and train svm)
 from app.client import ClientError, FoldcellClient
 from app.perception_cli import background_cli, eval_cli, models_cli, perceive_cli
 from app.settings import ConfigError, Settings, load_settings, masked
@@ -326,6 +327,14 @@ def sim_dataset(
     empty_table: Annotated[bool, typer.Option(
         "--empty-table", help="Background-only images, for learning the background model.")]
     = False,
+    items: Annotated[int | None, typer.Option(
+        help="hanging: garment items per category (issue 9: 6), each hung by random points "
+             "and by its lowest point.")] = None,
+    per_item: Annotated[int, typer.Option(
+        help="hanging with --items: sequences per item and grasp (issue 9: 20).")] = 20,
+    shard: Annotated[str, typer.Option(
+        help="hanging with --items: make only part I of N (I/N), for N runs side by side.")]
+    = "0/1",
     config: ConfigOpt = None,
 ) -> None:
     """Write labelled samples (RGB, depth, mask, JSON ground truth) of simulated scenes."""
@@ -335,6 +344,9 @@ def sim_dataset(
     from domain.errors import FoldcellError
 
     settings = _settings(config)
+    if items is not None:
+        _hanging_items(settings, scenario, out, items, per_item, seed, garment or [], shard)
+        return
     try:
         mixed = parse_mix(mix) if mix is not None else None
     except FoldcellError as exc:
@@ -355,6 +367,37 @@ def sim_dataset(
             _error(exc.code, exc.message)
             raise typer.Exit(1) from None
     console.print(f"{len(written)} samples in {out}", highlight=False)
+
+
+def _hanging_items(settings: Settings, scenario: str, out: Path, items: int, per_item: int,
+                   seed: int, garments: list[str], shard: str) -> None:
+    from rich.progress import Progress
+
+    from app.hanging_dataset import hanging_dataset, parse_shard, sequences
+    from domain.errors import FoldcellError, InvalidInput
+    from domain.garments import GarmentCategory
+
+    try:
+        if _scenario(scenario).value != "hanging":
+            raise InvalidInput("--items makes a hanging data set: --scenario hanging")
+        categories = [GarmentCategory(g) for g in garments] or list(GarmentCategory)
+        part = parse_shard(shard)
+        total = len(sequences(categories, items, per_item, seed))
+        with Progress(console=err_console, transient=False) as bar:
+            task = bar.add_task("sequences", total=None)
+            written = hanging_dataset(
+                settings, out, items=items, per_item=per_item, seed=seed,
+                categories=categories, shard=part,
+                progress=lambda done, todo: bar.update(task, completed=done, total=todo))
+    except ValueError as exc:
+        _error("invalid_input", str(exc))
+        raise typer.Exit(1) from None
+    except FoldcellError as exc:
+        _error(exc.code, exc.message)
+        raise typer.Exit(1) from None
+    done = len(list(out.glob("*-*-*-*.json")))
+    console.print(f"{len(written)} sequences made now; {done} of {total} in {out}",
+                  highlight=False)
 
 
 @eval_cli.command("jobs")

@@ -107,7 +107,7 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
                 written.append(_empty_sample(cell, stem, seed + i))
             elif scenario is Scenario.HANGING:
                 cell.workspace.prepare(scenario, [order[i]] if order else garments, seed + i)
-                written.append(_hanging_sample(cell, stem, seed + i, wrist_step_deg))
+                written.append(hanging_sample(cell, stem, seed + i, wrist_step_deg))
             else:
                 chosen = [order[i]] if order is not None else garments
                 cell.workspace.prepare(scenario, chosen, seed + i)
@@ -137,8 +137,10 @@ def _top_sample(cell: SimCell, stem: Path, seed: int, scenario: Scenario) -> Pat
     return _write_json(stem, meta)
 
 
-def _hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float) -> Path:
-    """The front view, then depth views while the holding wrist turns in 10° steps (§6.1)."""
+def hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float,
+                   extra: dict[str, Any] | None = None) -> Path:
+    """The front view, then depth views while the holding wrist turns in 10° steps (§6.1);
+    the sample's JSON, with ``extra`` in it, is written last."""
     frame, mask = cell.truth.capture_with_mask("hanging")
     _write_frame(stem, frame, mask)
     held = cell.truth.grasped_point()
@@ -151,7 +153,7 @@ def _hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float) -> Pa
                 grasped={"arm": arm, "world": [float(v) for v in point],
                          "px": list(project(frame, point)),
                          "lowest_point": cell.truth.held_by_lowest_point()},
-                views=_wrist_views(cell, arm, stem, step_deg))
+                views=_wrist_views(cell, arm, stem, step_deg), **(extra or {}))
     return _write_json(stem, meta)
 
 

@@ -76,6 +76,7 @@ def spawn_garment(
     name: str = "garment",
     mesh: ClothMesh | None = None,
     outline: Outline | None = None,
+    params: ClothParams | None = None,
 ) -> SimGarment:
     """Sample an outline of ``category``, mesh it, and drop it at ``pose_xy_yaw``.
 
@@ -83,7 +84,7 @@ def spawn_garment(
     so a "spread" garment is slightly deformed rather than a perfect template. ``relief_m``
     lifts it into smooth random waves of up to that height, so that it lands crumpled.
     ``mesh``: a ready mesh (of ``outline``, or an asset such as the real T-shirt) instead of
-    a newly sampled outline.
+    a newly sampled outline. ``params``: the cloth's material, instead of newly sampled.
     """
     if mesh is None:
         outline = sample_outline(category, rng)
@@ -105,7 +106,8 @@ def spawn_garment(
     # name would bring back an earlier garment's shape.
     asset = world.new_asset_name(name)
     path = write_obj(placed, world.asset_dir / f"{asset}.obj")
-    params = sample_cloth_params(category, outline, rng)
+    if params is None:
+        params = sample_cloth_params(category, outline, rng)
     texture = world.load_texture(textures.garment(rng), asset)
     body = world.add_cloth(
         path, position=(0.0, 0.0, 0.0), mass_kg=params.mass_kg,

@@ -11,9 +11,10 @@ turned about the vertical through the grip by however far that fabric has turned
 (measured: a towel then followed the wrist to within 1-2 cm RMS in the hand's frame, against
 5 cm and a yaw that wandered by up to 180° with the point anchor alone).
 
-It applies only to a garment that one arm holds and that hangs nearly all free
-(:data:`HANGING_FRACTION`): a garment lying on the table, being folded or held down by the
-set-up's pins or by both arms, is left to the physics alone.
+It applies only to a garment that one arm holds and that hangs mostly free
+(:data:`HANGING_FRACTION`), and turns only its vertices off the table: a garment lying on the
+table, being folded or held down by the set-up's pins or by both arms, is left to the physics
+alone.
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ import pybullet as p
 
 TABLE_CONTACT_M = 0.015
 """A vertex this high above the table top or lower lies on it, and friction holds it."""
-HANGING_FRACTION = 0.9
-"""The fraction of a garment's vertices that must hang free for the hand to turn it."""
+HANGING_FRACTION = 0.6
+"""The fraction of a garment's vertices that must hang free for the hand to turn it: a big
+towel hung by a corner from 1.125 m rests a third of itself on the table and still turns;
+a garment on the table with a corner or a sleeve lifted by one hand (a fold) does not."""
 PINCH_RADIUS_M = 0.04
 """The fabric within this distance of the grip is what the fingers pinch (a 2 cm wide
 Panda finger pad on a fold of cloth)."""

@@ -18,7 +18,13 @@ import pybullet as p
 from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.config import DEFAULT_MESH_VERTICES
 from adapters.sim.crease_memory import set_creases
-from adapters.sim.garment import SimGarment, outline_of, spawn_garment
+from adapters.sim.garment import (
+    ClothParams,
+    SimGarment,
+    outline_of,
+    sample_cloth_params,
+    spawn_garment,
+)
 from adapters.sim.mesh_assets import load_tshirt
 from adapters.sim.meshing import ClothMesh, mesh_outline
 from adapters.sim.outlines import Outline, outline_to_world, sample_outline
@@ -48,6 +54,9 @@ the vertical (thesis §6.1)."""
 HANG_POINT = (0.0, -0.35)
 """Where, above the table, garments hang for classification: nearer the arms' bases than the
 table's middle, where a tool pointing down reaches 8 cm higher (1.15 against 1.07 m)."""
+ITEM_SEED = 20269
+"""Seeds the garment items (with the category and the item's number): items stay the same
+whatever scene seed they are laid out with."""
 MAX_GRASP_TRIES = 40
 HANG_TRIES = 3
 LIFT_SPEED_M_S = 0.4  # faster, the cloth lags the gripper and explodes
@@ -158,9 +167,10 @@ class SimWorkspace(Workspace):
         self.hang(category, rng, by_lowest=bool(rng.integers(2)))
 
     def hang(self, category: GarmentCategory, rng: np.random.Generator, *,
-             by_lowest: bool) -> None:
+             by_lowest: bool, item: int | None = None) -> None:
         """A garment held by one gripper, hanging under gravity in front of the hanging
-        camera: at a random point, or ``by_lowest`` point.
+        camera: at a random point, or ``by_lowest`` point. ``item``: the garment is that item
+        of its category (:meth:`item_shape`), else a new one drawn from ``rng``.
 
         The lowest point is that of the garment hanging from a random point, as in the
         CloPeMa pipeline, which regrasps the lowest point to make the hanging shape repeatable
@@ -172,7 +182,7 @@ class SimWorkspace(Workspace):
         self.reset()
         self.scenario = Scenario.HANGING
         state = rng.bit_generator.state
-        arm_name, vertex = self._hang(category, rng, None)
+        arm_name, vertex = self._hang(category, rng, None, item)
         self.hung_by_lowest = False
         if by_lowest:
             self.world.step(self.settle_steps // 2)  # done swinging
@@ -183,19 +193,19 @@ class SimWorkspace(Workspace):
             again = np.random.default_rng()
             again.bit_generator.state = state  # the same draws give the same garment
             try:
-                arm_name, vertex = self._hang(category, again, lowest)
+                arm_name, vertex = self._hang(category, again, lowest, item)
                 self.hung_by_lowest = True
             except InvalidInput:
                 # None of them is in reach laid flat: it hangs by the random point again
                 # (``hung_by_lowest`` stays False, so the ground truth says so).
                 self.reset()
                 again.bit_generator.state = state
-                arm_name, vertex = self._hang(category, again, [vertex])
+                arm_name, vertex = self._hang(category, again, [vertex], item)
         self.grasped = (arm_name, vertex)
         self.world.step(self.settle_steps)
 
     def _hang(self, category: GarmentCategory, rng: np.random.Generator,
-              candidates: Sequence[int] | None) -> tuple[str, int]:
+              candidates: Sequence[int] | None, item: int | None = None) -> tuple[str, int]:
         """Spawn a garment flat, grip it at the first of ``candidates`` (vertices) that a
         gripper reaches (random vertices when None) and carry it to the hanging point;
         returns (arm, vertex).
@@ -209,7 +219,7 @@ class SimWorkspace(Workspace):
             if attempt:
                 self.reset()
                 rng.bit_generator.state = state  # the same draws give the same garment
-            garment = self._spawn(category, rng, warp_m=0.0)
+            garment = self._spawn(category, rng, warp_m=0.0, item=item)
             self.world.step(self.settle_steps // 2)
             verts = garment.vertices(self.world)
             order = [int(v) for v in rng.permutation(len(verts))[:MAX_GRASP_TRIES]]
@@ -261,15 +271,32 @@ class SimWorkspace(Workspace):
         outline = sample_outline(category, rng)
         return outline, mesh_outline(outline, target_vertices=self.mesh_vertices)
 
+    def item_shape(self, category: GarmentCategory, item: int
+                   ) -> tuple[Outline, ClothMesh, ClothParams]:
+        """Item ``item`` of ``category``: its outline (size and proportions), mesh and cloth
+        (material), the same every time (a data set's garment items, issue 9). Sampled
+        outlines even for T-shirts: the real T-shirt's mesh is one item."""
+        if item < 0:
+            raise InvalidInput(f"garment items are numbered from 0, not {item}")
+        rng = np.random.default_rng([ITEM_SEED, list(GarmentCategory).index(category), item])
+        outline = sample_outline(category, rng)
+        mesh = mesh_outline(outline, target_vertices=self.mesh_vertices)
+        return outline, mesh, sample_cloth_params(category, outline, rng)
+
     def _spawn(self, category: GarmentCategory, rng: np.random.Generator, *, warp_m: float,
-               height_m: float = 0.01, centre_sigma_m: float = 0.03) -> SimGarment:
-        outline, mesh = self.garment_shape(category, rng)
+               height_m: float = 0.01, centre_sigma_m: float = 0.03,
+               item: int | None = None) -> SimGarment:
+        params: ClothParams | None = None
+        if item is None:
+            outline, mesh = self.garment_shape(category, rng)
+        else:
+            outline, mesh, params = self.item_shape(category, item)
         yaw = self._fitting_yaw(outline.polygon, rng)
         pose = (float(rng.normal(0, centre_sigma_m)), float(rng.normal(0.0, centre_sigma_m)),
                 yaw)
         garment = spawn_garment(self.world, category, rng, pose_xy_yaw=pose,
                                 height_m=height_m, warp_m=warp_m, name=category.value,
-                                mesh=mesh, outline=outline)
+                                mesh=mesh, outline=outline, params=params)
         self.garments.append(garment)
         return garment
 

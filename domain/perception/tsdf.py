@@ -36,6 +36,8 @@ VOXEL_M = 2.0 / 256
 TRUNCATION_VOXELS = 3.0
 """μ of the TSDF, in voxels: the band around the measured surface that a view updates."""
 CLOUD_POINTS = 1024
+CANDIDATE_VOXELS = 2
+"""How near a measured point (in voxels, along each axis) a voxel must be to be fused."""
 
 Points3 = npt.NDArray[np.float64]
 """(M, 3) metres in the garment's frame."""
@@ -99,37 +101,58 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
         raise InvalidInput("no depth views to fuse")
     lo, hi = np.asarray(box.lo, dtype=np.float64), np.asarray(box.hi, dtype=np.float64)
     shape = tuple(int(s) for s in np.ceil((hi - lo) / voxel_m).astype(int) + 1)
-    origin = lo
-    tsdf_sum = np.zeros(int(np.prod(shape)), dtype=np.float64)
-    weight = np.zeros(int(np.prod(shape)), dtype=np.float64)
     mu = truncation_voxels * voxel_m
-    # Steps along each ray, in half voxels, so that no voxel of the band is stepped over.
-    offsets = np.arange(-mu, mu + 1e-9, voxel_m / 2)
-    mark = np.zeros(int(np.prod(shape)), dtype=bool)
+    near = np.zeros(shape, dtype=bool)
     for view in views:
-        _mark_band(view, box, voxel_m, offsets, mark.reshape(shape))
-    voxels = np.flatnonzero(mark)
-    centres = (origin + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
-               ).astype(np.float32)
+        ijk = np.rint((_camera_points(view, box) - lo) / voxel_m).astype(np.intp)
+        ok = ((ijk >= 0) & (ijk < shape)).all(axis=1)
+        near[tuple(ijk[ok].T)] = True
+    # The voxels within CANDIDATE_VOXELS (a cube) of some measured point: where a crossing
+    # can be. The fused surface lies between the views' measured ones, which disagree by a
+    # centimetre or two as the garment sways; the views' bands reach μ = 3 voxels, but the
+    # voxels beyond 2 only ever average to ±1 and hold no crossing (and cost 40 % more).
+    voxels = np.flatnonzero(_dilated(near, CANDIDATE_VOXELS))
+    centres = lo + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
+    inside = box.holds(centres)  # the cylinder's, too
+    voxels, centres = voxels[inside], centres[inside].astype(np.float32)
+    tsdf_sum = np.zeros(len(voxels), dtype=np.float32)
+    weight = np.zeros(len(voxels), dtype=np.float32)
     for view in views:
         sdf = _projective_sdf(view, centres)
         # KinectFusion: a voxel far behind the surface (sdf < -μ) is not updated (unseen);
         # one in front of it is, with +1, so that what stood there in another view only (the
-        # other arm, swept round by the garment's turning frame) is carved away.
-        keep = np.isfinite(sdf) & (sdf >= -mu)
-        tsdf_sum[voxels[keep]] += np.minimum(1.0, sdf[keep] / mu)
-        weight[voxels[keep]] += 1.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tsdf = np.where(weight > 0, tsdf_sum / np.maximum(weight, 1), 1.0)
-    return TsdfVolume(origin, voxel_m, tsdf.reshape(shape).astype(np.float32),
-                      weight.reshape(shape).astype(np.float32))
+        # other arm, swept round by the garment's turning frame) is carved away. NaN (no
+        # depth at its pixel) compares false: not updated.
+        keep = sdf >= -mu
+        tsdf_sum += np.where(keep, np.minimum(np.float32(1.0), sdf / np.float32(mu)), 0.0)
+        weight += keep
+    tsdf = np.ones(int(np.prod(shape)), dtype=np.float32)
+    weights = np.zeros(int(np.prod(shape)), dtype=np.float32)
+    seen = weight > 0
+    tsdf[voxels[seen]] = tsdf_sum[seen] / weight[seen]
+    weights[voxels] = weight
+    return TsdfVolume(lo, voxel_m, tsdf.reshape(shape), weights.reshape(shape))
 
 
-def _camera_points(view: DepthView, box: Box
-                   ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The measured points (P, 3) in the garment's frame and the unit rays (P, 3) through
-    them, of the pixels with depth inside the box (only the image rectangle and the depth
-    range the box's corners project to are looked at: most of a view is elsewhere)."""
+def _dilated(mask: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
+    """``mask`` grown by ``r`` voxels along each axis in turn (a cube of side 2r + 1)."""
+    out = mask.copy()
+    for axis in range(mask.ndim):
+        grown = out.copy()
+        for shift in range(1, r + 1):
+            lo = [slice(None)] * mask.ndim
+            hi = [slice(None)] * mask.ndim
+            lo[axis], hi[axis] = slice(shift, None), slice(None, -shift)
+            grown[tuple(lo)] |= out[tuple(hi)]
+            grown[tuple(hi)] |= out[tuple(lo)]
+        out = grown
+    return out
+
+
+def _camera_points(view: DepthView, box: Box) -> npt.NDArray[np.float64]:
+    """The measured points (P, 3) in the garment's frame of the pixels with depth inside the
+    box (only the image rectangle and the depth range the box's corners project to are
+    looked at: most of a view is elsewhere)."""
     depth = np.asarray(view.depth)
     if depth.ndim != 2:
         raise InvalidInput(f"a depth map must be (H, W), got {depth.shape}")
@@ -149,51 +172,30 @@ def _camera_points(view: DepthView, box: Box
     with np.errstate(invalid="ignore"):
         ys, xs = np.nonzero((crop >= near) & (crop <= far))
     z = crop[ys, xs].astype(np.float64)
-    xs, ys = xs + x0, ys + y0
-    cam = np.column_stack([(xs - k.cx) / k.fx * z, (ys - k.cy) / k.fy * z, z])
-    rot, t = view.camera_to_object[:3, :3], view.camera_to_object[:3, 3]
-    points = cam @ rot.T + t
-    rays = cam / np.linalg.norm(cam, axis=1, keepdims=True)
-    inside = box.holds(points)
-    return points[inside], (rays @ rot.T)[inside]
-
-
-def _mark_band(view: DepthView, box: Box, voxel_m: float, offsets: npt.NDArray[np.float64],
-               mark: npt.NDArray[np.bool_]) -> None:
-    """Set in ``mark`` (the grid's shape) the voxels within the truncation band of the view's
-    points that lie inside the box."""
-    points, rays = _camera_points(view, box)
-    if len(points) == 0:
-        return
-    lo = np.asarray(box.lo, dtype=np.float64)
-    # In voxel units and float32: this is the hot loop of the fusion.
-    base = ((points - lo) / voxel_m).astype(np.float32)
-    step = (rays / voxel_m).astype(np.float32)
-    dims = np.asarray(mark.shape)
-    flat = mark.reshape(-1)
-    strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
-    for offset in offsets.astype(np.float32):
-        ijk = np.rint(base + offset * step).astype(np.int64)
-        ok = ((ijk >= 0) & (ijk < dims)).all(axis=1)
-        # Each voxel once: a mark in a grid-sized mask is cheaper than sorting the samples.
-        flat[ijk[ok] @ strides] = True
+    cam = np.column_stack([(xs + (x0 - k.cx)) / k.fx * z, (ys + (y0 - k.cy)) / k.fy * z, z])
+    points = cam @ view.camera_to_object[:3, :3].T + view.camera_to_object[:3, 3]
+    out: npt.NDArray[np.float64] = points[box.holds(points)]
+    return out
 
 
 def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
                     ) -> npt.NDArray[np.float32]:
     """The signed distance along the optical axis from each voxel centre (N, 3) to the
     surface the view measured at its pixel (positive in front); NaN where there is none."""
-    object_to_camera = np.linalg.inv(view.camera_to_object).astype(np.float32)
-    cam = centres @ object_to_camera[:3, :3].T + object_to_camera[:3, 3]
+    to_camera = np.linalg.inv(view.camera_to_object).astype(np.float32)
+    cam = centres @ to_camera[:3, :3].T
+    cam += to_camera[:3, 3]
     k = view.intrinsics
-    out = np.full(len(centres), np.nan, dtype=np.float32)
-    front = np.flatnonzero(cam[:, 2] > 1e-6)
-    z = cam[front, 2]
-    u = np.rint(k.fx * cam[front, 0] / z + k.cx).astype(np.int64)
-    v = np.rint(k.fy * cam[front, 1] / z + k.cy).astype(np.int64)
-    h, w = view.depth.shape
-    seen = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    out[front[seen]] = view.depth[v[seen], u[seen]] - z[seen]
+    depth = np.asarray(view.depth, dtype=np.float32)
+    h, w = depth.shape
+    z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(cam[:, 0] / z * np.float32(k.fx) + np.float32(k.cx))
+        v = np.rint(cam[:, 1] / z * np.float32(k.fy) + np.float32(k.cy))
+    seen = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pixel = np.where(seen, v * w + u, 0).astype(np.intp)
+    out: npt.NDArray[np.float32] = np.where(seen, depth.reshape(-1)[pixel] - z, np.nan
+                                            ).astype(np.float32, copy=False)
     return out
 
 

@@ -4,9 +4,7 @@ category out (thesis ch. 6), with the shipped KnnNet and an SVM trained on fused
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -14,34 +12,11 @@ from typer.testing import CliRunner
 from app.cli import cli
 from app.hanging_files import POSES_FILE
 from domain.perception.garment_svm import GarmentSvm, fit_svm
-from domain.perception.hanging import HangingView, cloud_features, fuse_hanging
+from domain.perception.hanging import cloud_features, fuse_hanging
 from domain.perception.network_weights import shipped_knnnet
-from tests.support.hanging_scenes import BOX, K, views
+from tests.support.hanging_scenes import BOX, ball, stick, views, write_views
 
 runner = CliRunner()
-
-
-def ball(radius: float) -> list[tuple[np.ndarray, float]]:
-    return [(np.array([0.05, 0.0, -0.4]), radius)]
-
-
-def stick(radius: float) -> list[tuple[np.ndarray, float]]:
-    """Balls in a line down from the grip: a long, narrow hanging thing."""
-    return [(np.array([0.0, 0.0, -0.15 - z]), radius) for z in np.arange(0.0, 0.5, radius)]
-
-
-def write_views(folder: Path, seen: list[HangingView]) -> Path:
-    folder.mkdir()
-    entries = []
-    for n, view in enumerate(seen):
-        mm = np.where(np.isfinite(view.depth), np.round(view.depth * 1000), 0).astype(np.uint16)
-        cv2.imwrite(str(folder / f"{n:02d}_depth.png"), mm)
-        entries.append({"depth": f"{n:02d}_depth.png",
-                        "camera_to_world": view.camera_to_world.tolist(),
-                        "tool_to_world": view.tool_to_world.tolist()})
-    intrinsics = {"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}
-    (folder / POSES_FILE).write_text(json.dumps({"intrinsics": intrinsics, "views": entries}))
-    return folder
 
 
 def test_a_hanging_shape_is_named_from_its_views(tmp_path):

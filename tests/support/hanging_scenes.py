@@ -3,11 +3,15 @@ stationary camera with a wall behind (thesis §6.1's set-up, in closed form)."""
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
+import cv2
 import numpy as np
 
+from app.hanging_files import POSES_FILE
 from domain.frames import Intrinsics
 from domain.perception.hanging import GARMENT_IN_TOOL, HangingView
 from domain.perception.tsdf import Box
@@ -76,3 +80,45 @@ def views(step_deg: float = 10.0,
     return out
 
 
+
+
+def ball(radius: float) -> list[tuple[np.ndarray, float]]:
+    return [(np.array([0.05, 0.0, -0.4]), radius)]
+
+
+def stick(radius: float) -> list[tuple[np.ndarray, float]]:
+    """Balls in a line down from the grip: a long, narrow hanging thing."""
+    return [(np.array([0.0, 0.0, -0.15 - z]), radius) for z in np.arange(0.0, 0.5, radius)]
+
+
+def write_views(folder: Path, seen: list[HangingView]) -> Path:
+    folder.mkdir()
+    entries = []
+    for n, view in enumerate(seen):
+        mm = np.where(np.isfinite(view.depth), np.round(view.depth * 1000), 0).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{n:02d}_depth.png"), mm)
+        entries.append({"depth": f"{n:02d}_depth.png",
+                        "camera_to_world": view.camera_to_world.tolist(),
+                        "tool_to_world": view.tool_to_world.tolist()})
+    intrinsics = {"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}
+    (folder / POSES_FILE).write_text(json.dumps({"intrinsics": intrinsics, "views": entries}))
+    return folder
+
+
+def write_dataset(folder: Path, items: int = 3) -> Path:
+    """A hanging data set as ``foldcell sim dataset --scenario hanging --items`` writes it:
+    balls and sticks of ``items`` sizes each, hung near their middle ("random") or by an
+    end ("lowest"), 18 views a sequence."""
+    folder.mkdir()
+    for name, shape in (("ball", ball), ("stick", stick)):
+        for item in range(items):
+            radius = 0.06 + 0.02 * item
+            for grasp in ("random", "lowest"):
+                stem = f"{name}-{item}-{grasp}-00"
+                lift = np.array([0.0, 0.0, 0.1 if grasp == "random" else 0.0])
+                hung = [(c + lift, r) for c, r in shape(radius)]
+                write_views(folder / f"{stem}_views", views(20.0, hung))
+                meta = {"scenario": "hanging", "category": name, "item": f"{name}-{item}",
+                        "grasp": grasp, "views": f"{stem}_views"}
+                (folder / f"{stem}.json").write_text(json.dumps(meta))
+    return folder

@@ -1,0 +1,161 @@
+"""``foldcell eval hanging`` and ``foldcell train svm``: the hanging-garment classifier on a
+data set of ``foldcell sim dataset --scenario hanging --items N`` (thesis §6.8, Tables
+6.1-6.3).
+
+Each sequence is fused into a cloud and turned into KnnNet's pooled feature once. Then, for
+each grasp setting (random points, the lowest point, both mixed), every item in turn is left
+out: the SVM, its C chosen by leave-one-item-out cross-validation on the other items (§6.7),
+is trained on the other items' sequences and names the left-out item's.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from app.hanging_files import read_hanging_views
+from app.perception_files import read_json
+from domain.errors import InvalidInput, PerceptionFailed
+from domain.perception.garment_svm import GarmentSvm, fit_svm
+from domain.perception.hanging import cloud_features, fuse_hanging
+from domain.perception.knn_net import KnnNet
+
+SETTINGS = ("random", "lowest", "mixed")
+"""Table 6.1: random grasps; 6.2: the lowest point; 6.3: both."""
+
+
+@dataclass(frozen=True)
+class HangingSample:
+    """One sequence of a hanging data set: its garment item and how it was grasped."""
+
+    name: str
+    category: str
+    item: str
+    grasp: str  # random or lowest
+    views: Path
+
+
+def hanging_samples(folder: Path) -> list[HangingSample]:
+    """The sequences in ``folder`` (their JSON files), in name order."""
+    if not Path(folder).is_dir():
+        raise InvalidInput(f"no data set folder {folder}")
+    out = []
+    for path in sorted(Path(folder).glob("*.json")):
+        if path.name == "dataset.json":
+            continue
+        meta = read_json(path)
+        if not isinstance(meta, dict) or meta.get("scenario") != "hanging" or "item" not in meta:
+            continue
+        try:
+            out.append(HangingSample(path.stem, str(meta["category"]), str(meta["item"]),
+                                     str(meta["grasp"]), Path(folder) / str(meta["views"])))
+        except KeyError as exc:
+            raise InvalidInput(f"{path}: a hanging sequence needs {exc}") from None
+    if not out:
+        raise InvalidInput(f"{folder} holds no hanging sequences with items (made by 'foldcell "
+                           "sim dataset --scenario hanging --items N')")
+    return out
+
+
+Progress = Callable[[int, int], None]
+
+
+def sample_features(samples: Sequence[HangingSample], net: KnnNet, seed: int = 0,
+                    progress: Progress | None = None
+                    ) -> tuple[npt.NDArray[np.float32], list[str]]:
+    """The pooled feature (M, 512) of each sequence that fuses, and the names of those that
+    do not (nothing seen in the box)."""
+    rng = np.random.default_rng(seed)
+    clouds: list[npt.NDArray[np.float32] | None] = []
+    failed: list[str] = []
+    for n, sample in enumerate(samples, 1):
+        try:
+            clouds.append(fuse_hanging(read_hanging_views(sample.views), rng).cloud)
+        except PerceptionFailed:
+            failed.append(sample.name)
+            clouds.append(None)
+        if progress is not None:
+            progress(n, len(samples))
+    kept = [c for c in clouds if c is not None]
+    features = cloud_features(net, np.stack(kept)) if kept else np.zeros((0, net.feature_size),
+                                                                         np.float32)
+    full = np.full((len(samples), net.feature_size), np.nan, dtype=np.float32)
+    full[[i for i, c in enumerate(clouds) if c is not None]] = features
+    return full, failed
+
+
+def leave_one_item_out(features: npt.NDArray[np.float32], labels: Sequence[str],
+                       items: Sequence[str]) -> tuple[list[str], dict[str, float]]:
+    """Each sequence's predicted category, from the SVM trained on the other items (C by
+    leave-one-item-out on those), and the C chosen for each left-out item."""
+    labels_a, items_a = np.asarray(labels), np.asarray(items)
+    if len(np.unique(items_a)) < 3:
+        raise InvalidInput("leaving one item out needs 3 items or more (the SVM's C is itself "
+                           "chosen by leaving one of the rest out)")
+    predicted = np.empty(len(labels_a), dtype=object)
+    chosen: dict[str, float] = {}
+    for item in np.unique(items_a):
+        test = items_a == item
+        if len(np.unique(labels_a[~test])) < 2:
+            raise InvalidInput("the items left to train on hold a single category")
+        svm, _ = fit_svm(features[~test], labels_a[~test], items_a[~test])
+        predicted[test] = svm.predict(features[test])
+        chosen[str(item)] = svm.c
+    return [str(p) for p in predicted], chosen
+
+
+def report(labels: Sequence[str], predicted: Sequence[str], classes: Sequence[str]
+           ) -> dict[str, Any]:
+    """Accuracy per category and overall, and the confusion matrix (rows: truth)."""
+    index = {c: i for i, c in enumerate(classes)}
+    confusion = np.zeros((len(classes), len(classes)), dtype=int)
+    for truth, guess in zip(labels, predicted, strict=True):
+        confusion[index[truth], index[guess]] += 1
+    per = {c: {"correct": int(confusion[i, i]), "total": int(confusion[i].sum()),
+               "accuracy": float(confusion[i, i] / confusion[i].sum()) if confusion[i].sum()
+               else None} for c, i in index.items()}
+    total = int(confusion.sum())
+    return {"accuracy": float(np.trace(confusion) / total) if total else None,
+            "total": total, "per_category": per, "classes": list(classes),
+            "confusion": confusion.tolist()}
+
+
+def evaluate_hanging(samples: Sequence[HangingSample], features: npt.NDArray[np.float32]
+                     ) -> dict[str, Any]:
+    """Tables 6.1-6.3: leave-one-item-out for random grasps, the lowest point, and both."""
+    ok = np.asarray(np.isfinite(features).all(axis=1), dtype=bool)
+    classes = sorted({s.category for s in samples})
+    out: dict[str, Any] = {}
+    for setting in SETTINGS:
+        pick = [i for i, s in enumerate(samples) if ok[i] and setting in ("mixed", s.grasp)]
+        if not pick:
+            out[setting] = None
+            continue
+        labels = [samples[i].category for i in pick]
+        items = [samples[i].item for i in pick]
+        predicted, chosen = leave_one_item_out(features[pick], labels, items)
+        out[setting] = {**report(labels, predicted, classes), "items": len(set(items)),
+                        "C": sorted(set(chosen.values()))}
+    return out
+
+
+def train_svm(samples: Sequence[HangingSample], features: npt.NDArray[np.float32]
+              ) -> tuple[GarmentSvm, dict[float, float]]:
+    """The SVM on all the sequences (both grasps), C by leave-one-item-out."""
+    ok = np.asarray(np.isfinite(features).all(axis=1), dtype=bool)
+    labels = np.array([s.category for s in samples])[ok]
+    items = np.array([s.item for s in samples])[ok]
+    return fit_svm(features[ok], labels, items)
+
+
+def save_svm(svm: GarmentSvm, scores: dict[float, float], out: Path, provenance: dict[str, Any]
+             ) -> None:
+    record = {**svm.to_json(), "cv_accuracy": {str(c): a for c, a in scores.items()},
+              "made_by": provenance}
+    Path(out).write_text(json.dumps(record, indent=1) + "\n")
