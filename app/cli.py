@@ -335,6 +335,9 @@ def sim_dataset(
     shard: Annotated[str, typer.Option(
         help="hanging with --items: make only part I of N (I/N), for N runs side by side.")]
     = "0/1",
+    mesh_vertices: Annotated[int | None, typer.Option(
+        help="hanging with --items: cloth mesh vertices (default: the config's "
+             "sim.mesh_vertices).")] = None,
     config: ConfigOpt = None,
 ) -> None:
     """Write labelled samples (RGB, depth, mask, JSON ground truth) of simulated scenes."""
@@ -345,6 +348,12 @@ def sim_dataset(
 
     settings = _settings(config)
     if items is not None:
+        if mesh_vertices is not None:
+            if not 100 <= mesh_vertices <= 3000:
+                _error("invalid_input", "--mesh-vertices must be from 100 to 3000")
+                raise typer.Exit(1)
+            sim = settings.sim.model_copy(update={"mesh_vertices": mesh_vertices})
+            settings = settings.model_copy(update={"sim": sim})
         _hanging_items(settings, scenario, out, items, per_item, seed, garment or [], shard)
         return
     try:

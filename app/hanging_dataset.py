@@ -1,7 +1,12 @@
 """The simulated hanging-garment data set of issue 9: garment items, each hung by random
 points and by its lowest point, several sequences of wrist views each (thesis §6.1, §6.8).
 
-    foldcell sim dataset --scenario hanging --items 6 --per-item 20 --seed 9 --out DIR
+    foldcell sim dataset --scenario hanging --items 6 --per-item 20 --seed 9 \
+        --mesh-vertices 300 --out DIR [--shard 0/2]
+
+With 300 vertices a garment costs 2 ms a physics step against 10.5 ms with 600 (the cloth's
+collisions grow faster than its vertices), and its folds are still finer than the fusion's
+7.8 mm voxels can follow in a hanging garment's drape; a sequence takes 10-15 s.
 
 Item ``i`` of a category is the same garment (outline, size, cloth) in every sequence; a
 sequence's seed draws where it lies, where it is grasped and how it falls. Sequence names
@@ -80,7 +85,7 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
     """Make the sequences of ``shard`` not made yet; returns the JSON files written now."""
     planned = sequences(categories, items, per_item, seed)
     out.mkdir(parents=True, exist_ok=True)
-    _write_manifest(out, categories, items, per_item, seed)
+    _write_manifest(out, categories, items, per_item, seed, settings.sim.mesh_vertices)
     failed = _failed(out)
     todo = [s for n, s in enumerate(planned) if n % shard[1] == shard[0]
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
@@ -114,12 +119,14 @@ def _failed(out: Path) -> set[str]:
 
 
 def _write_manifest(out: Path, categories: Sequence[GarmentCategory], items: int,
-                    per_item: int, seed: int) -> None:
-    args = ["--scenario hanging", f"--items {items}", f"--per-item {per_item}", f"--seed {seed}"]
+                    per_item: int, seed: int, mesh_vertices: int) -> None:
+    args = ["--scenario hanging", f"--items {items}", f"--per-item {per_item}", f"--seed {seed}",
+            f"--mesh-vertices {mesh_vertices}"]
     args += [f"-g {c.value}" for c in categories if len(categories) < len(GarmentCategory)]
     meta = {"made_by": "foldcell sim dataset " + " ".join(args), "scenario": "hanging",
             "items": items, "per_item": per_item, "seed": seed,
-            "categories": [c.value for c in categories], "grasps": list(GRASPS)}
+            "categories": [c.value for c in categories], "grasps": list(GRASPS),
+            "mesh_vertices": mesh_vertices}
     path = out / "dataset.json"
     if path.exists() and json.loads(path.read_text()) != meta:
         raise InvalidInput(f"{out} holds another data set ({path}): choose another --out")

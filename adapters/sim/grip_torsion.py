@@ -34,6 +34,8 @@ a garment on the table with a corner or a sleeve lifted by one hand (a fold) doe
 PINCH_RADIUS_M = 0.04
 """The fabric within this distance of the grip is what the fingers pinch (a 2 cm wide
 Panda finger pad on a fold of cloth)."""
+PINCH_MIN_VERTICES = 7
+"""The fewest vertices taken as pinched: the grip's and its nearest six."""
 
 def turned_vertices(vertices: npt.NDArray[np.float64], centre: npt.NDArray[np.float64],
                     angle: float) -> npt.NDArray[np.float64]:
@@ -94,8 +96,11 @@ class GripTorsion:
             rotation = np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
             centre = vertices[held].mean(axis=0)
             if key not in self._held:
-                near = np.flatnonzero(np.linalg.norm(vertices - centre, axis=1)
-                                      < PINCH_RADIUS_M)
+                distance = np.linalg.norm(vertices - centre, axis=1)
+                # On a coarse mesh the radius may hold the grip's vertex alone, which has no
+                # direction to keep: then its nearest neighbours are the pinched fabric.
+                near = np.union1d(np.flatnonzero(distance < PINCH_RADIUS_M),
+                                  np.argsort(distance)[:PINCH_MIN_VERTICES])
                 self._held[key] = (near, (vertices[near] - centre) @ rotation)
                 continue
             near, offsets = self._held[key]
