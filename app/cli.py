@@ -347,6 +347,13 @@ def sim_dataset(
     from domain.errors import FoldcellError
 
     settings = _settings(config)
+    if items is None and (mesh_vertices is not None or shard != "0/1" or per_item != 20):
+        _error("invalid_input", "--per-item, --shard and --mesh-vertices go with --items")
+        raise typer.Exit(1)
+    if items is not None and (count is not None or mix is not None or empty_table):
+        _error("invalid_input", "--items makes its own count: without --count, --mix and "
+                                "--empty-table")
+        raise typer.Exit(1)
     if items is not None:
         if mesh_vertices is not None:
             if not 100 <= mesh_vertices <= 3000:

@@ -11,7 +11,8 @@ collisions grow faster than its vertices), and its folds are still finer than th
 Item ``i`` of a category is the same garment (outline, size, cloth) in every sequence; a
 sequence's seed draws where it lies, where it is grasped and how it falls. Sequence names
 are ``{category}-{item}-{grasp}-{k:02d}``; their order puts every item's and grasp's k-th
-sequence before any (k+1)-th, so a part of the set (a cut run, one ``--shard``) is balanced.
+sequence before any (k+1)-th, so a cut run holds every item; ``--shard I/N`` makes the k-th
+sequences of every item for k = I, I + N, ..., so each shard holds every item too.
 A run goes on where an earlier one stopped: a sequence whose JSON exists is done (the JSON is
 written last). A sequence whose garment the simulator cannot hang is written down in
 ``failed.jsonl`` and not tried again.
@@ -59,9 +60,10 @@ class HangingSequence:
 def sequences(categories: Sequence[GarmentCategory], items: int, per_item: int,
               seed: int) -> list[HangingSequence]:
     """Every sequence of the set, in the order they are made; the n-th has seed ``seed + n``."""
-    if items < 2 or per_item < 1:
-        raise InvalidInput("a hanging data set needs 2 items or more per category (it is "
-                           "evaluated leaving one item out) and 1 sequence or more per item")
+    if items < 3 or per_item < 1:
+        raise InvalidInput("a hanging data set needs 3 items or more per category (it is "
+                           "evaluated leaving one item out, and the SVM's C is chosen by "
+                           "leaving one of the others out) and 1 sequence or more per item")
     order = [(k, grasp, c, i) for k in range(per_item) for grasp in GRASPS
              for c in categories for i in range(items)]
     return [HangingSequence(c, i, grasp, k, seed + n) for n, (k, grasp, c, i) in enumerate(order)]
@@ -78,6 +80,12 @@ def parse_shard(text: str) -> tuple[int, int]:
     return part, parts
 
 
+def in_shard(sequence: HangingSequence, shard: tuple[int, int]) -> bool:
+    """Whether part I of N (``shard``) makes ``sequence``: the k-th sequences of every item
+    for k = I, I + N, ..."""
+    return sequence.index % shard[1] == shard[0]
+
+
 def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int, seed: int,
                     categories: Sequence[GarmentCategory] = tuple(GarmentCategory),
                     shard: tuple[int, int] = (0, 1), wrist_step_deg: float = WRIST_STEP_DEG,
@@ -87,7 +95,7 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
     out.mkdir(parents=True, exist_ok=True)
     _write_manifest(out, categories, items, per_item, seed, settings.sim.mesh_vertices)
     failed = _failed(out)
-    todo = [s for n, s in enumerate(planned) if n % shard[1] == shard[0]
+    todo = [s for s in planned if in_shard(s, shard)
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
     written: list[Path] = []
     with sim_cell(settings) as cell:
@@ -98,6 +106,8 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
             except InvalidInput as exc:  # it blew up each time it was lifted
                 with (out / FAILED_FILE).open("a") as log:
                     log.write(json.dumps({"name": seq.name, "reason": exc.message}) + "\n")
+                if progress is not None:
+                    progress(done, len(todo))
                 continue
             # What the garment hangs by, as it came out: a lowest point out of reach laid
             # flat leaves it hanging by the random point (see SimWorkspace.hang).

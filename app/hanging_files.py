@@ -7,7 +7,8 @@ hanging --views`` reads them.
                                    "tool_to_world": 4x4, "wrist_deg": -165.0}, ...]}
     VIEWS/00_depth.png uint16 millimetres, 0 where the sensor saw nothing
 
-Both poses are the world's (metres, OpenCV camera convention: x right, y down, z forward).
+Both poses map into the world (metres); the camera's frame is OpenCV's (x right, y down, z
+forward), the tool's has z along the tool (down, for a garment hanging from it).
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ as ``NNNN_rgb.png`` (RGB), ``NNNN_depth.png`` (uint16 millimetres, 0 = missing),
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -245,6 +246,9 @@ def _write_depth(path: Path, frame: RgbdFrame) -> None:
 
 
 def _write_json(stem: Path, meta: dict[str, Any]) -> Path:
+    # Whole or not at all: a run cut off mid-write must not leave a sample that looks done.
     path = stem.with_name(f"{stem.name}.json")
-    path.write_text(json.dumps(meta, indent=1))
+    partial = stem.with_name(f"{stem.name}.json.partial")
+    partial.write_text(json.dumps(meta, indent=1))
+    os.replace(partial, path)
     return path

@@ -51,12 +51,14 @@ FIELD_HALF_DEPTH_M = 0.38
 WRIST_JOINT = 6  # the Panda's last joint
 WRIST_FORCE_NM = 12.0
 WRIST_SETTLE_STEPS = 60
-"""Physics steps (a quarter of a second) per 10° view: 0.17 s of turning, then a rest."""
+"""Physics steps per 10° view (a quarter of a second at 240 Hz): 0.17 s of turning, then a
+rest."""
 WRIST_START_SETTLE_STEPS = 720
-"""Three seconds at the first view, for the swing of the turn there (up to 330°) to die away."""
+"""Three seconds (at 240 Hz) of rest at the first view, after the turn there (up to 330°),
+for the swing of it to die away."""
 WRIST_SPEED_RAD_S = 1.0
 """How fast the wrist turns. At full motor speed the jerk at each step set the garment
-swinging for seconds; at 1 rad/s a towel's vertices stayed within 1-2 cm RMS of where they
+swinging for seconds; at 1 rad/s a towel's vertices stayed within 1-3 cm RMS of where they
 hang in the hand's frame from view to view (0.5 rad/s did no better)."""
 # It sees from 6 cm to 1.24 m above the table at the hanging point (half-height 0.59 m).
 HANGING_CAMERA_DISTANCE_M = 1.4
@@ -237,7 +239,14 @@ class SimCell:
                                     targetPosition=math.radians(float(deg)),
                                     force=WRIST_FORCE_NM, maxVelocity=WRIST_SPEED_RAD_S,
                                     physicsClientId=cid)
-            self.world.step(WRIST_START_SETTLE_STEPS if k == 0 else WRIST_SETTLE_STEPS)
+            if k == 0:
+                # The turn to the first angle can be 330°: first let it get there.
+                now = p.getJointState(body, WRIST_JOINT, physicsClientId=cid)[0]
+                turn_s = abs(math.radians(float(deg)) - now) / WRIST_SPEED_RAD_S
+                self.world.step(math.ceil(turn_s / self.world.config.time_step_s)
+                                + WRIST_START_SETTLE_STEPS)
+            else:
+                self.world.step(WRIST_SETTLE_STEPS)
             frame = self.cameras["hanging"].capture()
             tool = p.getLinkState(body, PANDA_TCP_LINK, computeForwardKinematics=True,
                                   physicsClientId=cid)

@@ -31,6 +31,12 @@ HANGING_FRACTION = 0.6
 """The fraction of a garment's vertices that must hang free for the hand to turn it: a big
 towel hung by a corner from 1.125 m rests a third of itself on the table and still turns;
 a garment on the table with a corner or a sleeve lifted by one hand (a fold) does not."""
+RELEASE_FRACTION = 0.5
+"""Once held, a garment stays held until fewer than this fraction of its vertices hang free
+(a big towel swinging about 2/3 free must not lose the hold and take it again turned)."""
+MIN_PATCH_SPREAD_M2 = 1e-6
+"""Below this spread of the pinched patch's horizontal offsets (m², about 1 mm across six
+vertices) its turn is noise, and nothing is turned."""
 PINCH_RADIUS_M = 0.04
 """The fabric within this distance of the grip is what the fingers pinch (a 2 cm wide
 Panda finger pad on a fold of cloth)."""
@@ -54,6 +60,8 @@ def patch_turn(reference: npt.NDArray[np.float64], current: npt.NDArray[np.float
     """The turn (rad, about the vertical) that best takes the horizontal offsets
     ``reference`` (P, 2) m onto ``current`` (P, 2) m, point for point (2-D Kabsch)."""
     h = reference.T @ current
+    if float(np.abs(h).sum()) < MIN_PATCH_SPREAD_M2:
+        return 0.0  # the patch hangs straight under the grip: it shows no direction
     return math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
 
 
@@ -88,7 +96,8 @@ class GripTorsion:
             _, verts = p.getMeshData(cloth, -1, flags=p.MESH_DATA_SIMULATION_MESH,
                                      physicsClientId=cid)
             vertices = np.asarray(verts, dtype=np.float64)
-            if np.mean(vertices[:, 2] > TABLE_CONTACT_M) < HANGING_FRACTION:
+            free = float(np.mean(vertices[:, 2] > TABLE_CONTACT_M))
+            if free < (RELEASE_FRACTION if key in self._held else HANGING_FRACTION):
                 continue
             seen.add(key)
             state = p.getLinkState(body, link, computeForwardKinematics=True,

@@ -13,11 +13,10 @@ the garment's, which turns with the wrist; the poses come from the wrist angle.
 The thesis used KinFu on a GPU over a 256³ grid of 2 m (7.8 mm voxels) and tracked the
 sensor by ICP. Here the grid keeps the same 7.8 mm voxels, but only over the box the depth is
 kept in (the garment's, below the gripper): the voxels outside it could never hold a surface.
-Only the voxels within the truncation band of some view's measured surface (found by stepping
-along each pixel's ray) can hold a zero crossing; those are the grid kept, and every view
-updates each of them with the projective TSDF of its centre (KinectFusion's update, +1 in
-front of the surface), so the result is the full-grid fusion's, restricted to where a surface
-can be.
+Only the voxels near some view's measured points can hold a zero crossing: those within
+:data:`CANDIDATE_VOXELS` of one (a cube) are the grid kept, and every view updates each of
+them with the projective TSDF of its centre (KinectFusion's update, +1 in front of the
+surface), so the result is the full-grid fusion's, restricted to where a surface can be.
 """
 
 from __future__ import annotations
@@ -109,8 +108,9 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
         near[tuple(ijk[ok].T)] = True
     # The voxels within CANDIDATE_VOXELS (a cube) of some measured point: where a crossing
     # can be. The fused surface lies between the views' measured ones, which disagree by a
-    # centimetre or two as the garment sways; the views' bands reach μ = 3 voxels, but the
-    # voxels beyond 2 only ever average to ±1 and hold no crossing (and cost 40 % more).
+    # centimetre or two as the garment sways, so within 2 voxels of one of them; the views'
+    # bands reach μ = 3 voxels, and keeping those too cost 20 % more for the same surface
+    # (25610 points against 25575 for a hung towel).
     voxels = np.flatnonzero(_dilated(near, CANDIDATE_VOXELS))
     centres = lo + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
     inside = box.holds(centres)  # the cylinder's, too

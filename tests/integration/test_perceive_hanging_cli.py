@@ -42,7 +42,9 @@ def test_a_hanging_shape_is_named_from_its_views(tmp_path):
     assert set(out["timings_ms"]) == {"fuse", "surface", "sample", "classify"}
 
 
-def test_without_a_trained_svm_or_with_a_broken_folder_it_says_what_is_missing(tmp_path):
+def test_without_a_trained_svm_or_with_a_broken_folder_it_says_what_is_missing(
+        tmp_path, monkeypatch):
+    monkeypatch.setattr("app.hanging_files.SHIPPED_SVM", "no_such_svm.json")
     result = runner.invoke(cli, ["perceive", "hanging", "--views", str(tmp_path)])
     assert result.exit_code == 1
     assert "weights_unavailable" in result.stderr

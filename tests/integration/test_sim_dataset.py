@@ -104,3 +104,22 @@ def test_a_folded_sample_has_its_top_layer_mask_and_fold_axis(settings, tmp_path
         assert (top & ~garment).sum() < 0.02 * top.sum()  # the top layer lies on the garment
         (x0, y0), (x1, y1) = fold["axis_px"]
         assert np.hypot(x1 - x0, y1 - y0) > 20
+
+
+def test_the_item_options_of_a_hanging_data_set_go_together(tmp_path):
+    from typer.testing import CliRunner
+
+    from app.cli import cli
+
+    runner = CliRunner()
+    base = ["sim", "dataset", "--scenario", "hanging", "--out", str(tmp_path / "d")]
+    result = runner.invoke(cli, [*base, "--shard", "1/2"])  # without --items: refused
+    assert result.exit_code == 1
+    assert "go with --items" in result.stderr
+    result = runner.invoke(cli, [*base, "--items", "3", "--count", "4"])
+    assert result.exit_code == 1
+    assert "makes its own count" in result.stderr
+    result = runner.invoke(cli, [*base, "--items", "2"])
+    assert result.exit_code == 1
+    assert "3 items or more" in result.stderr
+    assert not (tmp_path / "d").exists()  # nothing was written

@@ -107,8 +107,8 @@ def write_views(folder: Path, seen: list[HangingView]) -> Path:
 
 def write_dataset(folder: Path, items: int = 3) -> Path:
     """A hanging data set as ``foldcell sim dataset --scenario hanging --items`` writes it:
-    balls and sticks of ``items`` sizes each, hung near their middle ("random") or by an
-    end ("lowest"), 18 views a sequence."""
+    balls and sticks of ``items`` sizes each, hung 10 cm higher ("random") or as they are
+    ("lowest": a stick by its end), 18 views a sequence."""
     folder.mkdir()
     for name, shape in (("ball", ball), ("stick", stick)):
         for item in range(items):
