@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import secrets
@@ -27,7 +28,7 @@ from domain.cell import Cell
 from domain.jobs import Stage
 from domain.perception.spread_pose import SpreadPerception
 from domain.ports import EventNotifier, WorkerLink
-from state_machine.context import StageSettings
+from state_machine.context import ClassifySettings, StageSettings
 from state_machine.lifecycle import JobLifecycle
 from state_machine.registry import StageRegistry
 from state_machine.stages import BUILTIN_STAGE_MODULES
@@ -69,9 +70,27 @@ def stage_settings(settings: Settings) -> dict[Stage, StageSettings]:
 
     perception = SpreadPerception(load_background(settings.perception.background),
                                   load_models(settings.perception.models))
+    classify = classify_settings(settings)
     return {s: StageSettings(max_attempts=settings.stages.for_stage(s).max_attempts,
-                             perception=perception)
+                             perception=perception,
+                             classify=classify if s is Stage.CLASSIFY else None)
             for s in Stage}
+
+
+def classify_settings(settings: Settings) -> ClassifySettings:
+    """The classify stage's settings. A configured SVM or weights file is read now (a bad one
+    stops the worker at start); with none configured the shipped ones are loaded on the
+    first hanging job, which fails with ``weights_unavailable`` while none is shipped."""
+    from app.hanging_files import load_hanging_classifier
+
+    c = settings.stages.classify
+    loader = functools.cache(lambda: load_hanging_classifier(c.svm, c.weights))
+    if c.svm is not None:
+        loader()
+    return ClassifySettings(classifier=loader, min_confidence=c.min_confidence,
+                            regrasp=c.regrasp, step_deg=c.wrist_step_deg,
+                            limit_deg=c.wrist_limit_deg, wrist_rate_rad_s=c.wrist_rate_rad_s,
+                            settle_s=c.settle_s, seed=settings.sim.seed)
 
 
 @dataclass

@@ -25,7 +25,7 @@ from domain.errors import InvalidInput, UnreadableFile, WeightsUnavailable
 from domain.frames import Intrinsics
 from domain.perception.data import read_shipped
 from domain.perception.garment_svm import GarmentSvm
-from domain.perception.hanging import HangingView
+from domain.perception.hanging import HangingClassifier, HangingView
 
 POSES_FILE = "poses.json"
 SHIPPED_SVM = "garment_svm.json"
@@ -85,3 +85,16 @@ def load_svm(path: Path | None) -> GarmentSvm:
             f"the package holds no garment SVM ({SHIPPED_SVM}) yet: it is trained on the "
             "simulated hanging sequences (issue 9, not finished); pass one with --svm") from None
     return GarmentSvm.from_json(record)
+
+
+def load_hanging_classifier(svm: Path | None, weights: Path | None) -> HangingClassifier:
+    """KnnNet (``weights``, else the shipped ones) and the garment SVM (``svm``, else the
+    shipped one) together; the SVM first: without it nothing can be named."""
+    from domain.perception.knn_net import KnnNet
+    from domain.perception.network_weights import load_weights, shipped_knnnet
+
+    garment_svm = load_svm(svm)
+    net = shipped_knnnet()[0] if weights is None else load_weights(weights)[0]
+    if not isinstance(net, KnnNet):
+        raise InvalidInput(f"{weights} holds a {type(net).__name__}, not a KnnNet")
+    return HangingClassifier(net, garment_svm)

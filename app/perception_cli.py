@@ -161,18 +161,11 @@ def perceive_hanging_cmd(
 
     import numpy as np
 
-    from app.hanging_files import load_svm, read_hanging_views
-    from domain.errors import InvalidInput
-    from domain.perception.hanging import HangingClassifier, fuse_hanging
-    from domain.perception.knn_net import KnnNet
-    from domain.perception.network_weights import load_weights, shipped_knnnet
+    from app.hanging_files import load_hanging_classifier, read_hanging_views
+    from domain.perception.hanging import fuse_hanging
 
     try:
-        garment_svm = load_svm(svm)  # first: without it nothing can be named
-        net = shipped_knnnet()[0] if weights is None else load_weights(weights)[0]
-        if not isinstance(net, KnnNet):
-            raise InvalidInput(f"{weights} holds a {type(net).__name__}, not a KnnNet")
-        classifier = HangingClassifier(net, garment_svm)
+        classifier = load_hanging_classifier(svm, weights)
         seen = fuse_hanging(read_hanging_views(views), np.random.default_rng(seed))
         start = time.perf_counter()
         category, probabilities = classifier.classify(seen.cloud)

@@ -183,10 +183,32 @@ class StageSettingsModel(_Section):
     max_attempts: int = Field(3, ge=1, le=20)
 
 
+class ClassifyStageSettings(StageSettingsModel):
+    """The classify stage (thesis ch. 6, §4.3): the garment SVM and KnnNet weights (default:
+    the shipped ones), the confidence under which it regrasps the lowest point and looks
+    again (once), and how the wrist turns the garment in front of the hanging camera."""
+
+    svm: Path | None = None
+    weights: Path | None = None
+    min_confidence: float = Field(0.5, gt=0.0, le=1.0)
+    regrasp: bool = True
+    wrist_step_deg: float = Field(10.0, gt=0.0, le=90.0)
+    wrist_limit_deg: float = Field(165.0, ge=0.0, lt=180.0)
+    wrist_rate_rad_s: float = Field(1.0, gt=0.0, le=3.0)
+    settle_s: float = Field(0.25, ge=0.0, le=5.0)
+
+    @field_validator("svm", "weights")
+    @classmethod
+    def _file_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"no file at {v}")
+        return v
+
+
 class StagesSettings(_Section):
     isolate: StageSettingsModel = StageSettingsModel()
     grasp: StageSettingsModel = StageSettingsModel()
-    classify: StageSettingsModel = StageSettingsModel()
+    classify: ClassifyStageSettings = ClassifyStageSettings()
     unfold: StageSettingsModel = StageSettingsModel()
     spread: StageSettingsModel = StageSettingsModel()
     fold: StageSettingsModel = StageSettingsModel()

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
 
 from domain.cell import Cell
 from domain.jobs import ArtifactRef, Job, Stage
@@ -14,13 +17,44 @@ from domain.ports import ArtifactStore
 from state_machine.signals import StageInterrupted
 
 
+class CloudClassifier(Protocol):
+    """Names the category of a fused hanging-garment cloud (thesis §6.7): KnnNet's features
+    and the linear SVM (:class:`~domain.perception.hanging.HangingClassifier`)."""
+
+    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        """The category of ``cloud`` (N, 3) (unit ball) and every category's probability."""
+        ...
+
+
+@dataclass(frozen=True)
+class ClassifySettings:
+    """How the classify stage looks at a hanging garment (thesis §6.1, §4.3).
+
+    ``classifier`` is called on the stage's first use; it raises ``WeightsUnavailable`` when
+    there is no SVM to classify with. A look whose best class is less probable than
+    ``min_confidence`` asks for a regrasp of the lowest point and a second look (if
+    ``regrasp``), at most once. The wrist turns from ``-limit_deg`` to ``+limit_deg`` in
+    ``step_deg`` steps, at most ``wrist_rate_rad_s``, and rests ``settle_s`` at each view."""
+
+    classifier: Callable[[], CloudClassifier]
+    min_confidence: float = 0.5
+    regrasp: bool = True
+    step_deg: float = 10.0
+    limit_deg: float = 165.0
+    wrist_rate_rad_s: float = 1.0
+    settle_s: float = 0.25
+    camera: str = "hanging"
+    seed: int = 0
+
+
 @dataclass(frozen=True)
 class StageSettings:
     """Per-stage configuration: the retry bound, and what the perception of a stage needs
-    (None: the data shipped with the package)."""
+    (None: the data shipped with the package; for ``classify``: no classifier configured)."""
 
     max_attempts: int = 3
     perception: SpreadPerception | None = None
+    classify: ClassifySettings | None = None
 
 
 @dataclass

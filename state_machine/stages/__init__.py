@@ -4,5 +4,6 @@ The handlers arrive with their issues; until every stage of a scenario has one, 
 scenario is refused with ``scenario_unavailable``.
 """
 
-BUILTIN_STAGE_MODULES: tuple[str, ...] = ("state_machine.stages.fold",)
+BUILTIN_STAGE_MODULES: tuple[str, ...] = ("state_machine.stages.classify",
+                                          "state_machine.stages.fold")
 """Modules registered in every process, in pipeline order."""

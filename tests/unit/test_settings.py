@@ -54,6 +54,9 @@ def test_the_config_path_can_come_from_FOLDCELL_CONFIG(tmp_path):
     ("[cell]\nadaptors = 'sim'\n", {}, "cell.adaptors: unknown key"),
     ("[cell]\nadapters = 'ros'\n", {}, "cell.adapters"),
     ("[stages.fold]\nmax_attempts = 0\n", {}, "stages.fold.max_attempts"),
+    ("[stages.classify]\nsvm = '/no/such/svm.json'\n", {}, "stages.classify.svm"),
+    ("[stages.classify]\nmin_confidence = 1.5\n", {}, "stages.classify.min_confidence"),
+    ("[stages.classify]\nwrist_step_deg = 0\n", {}, "stages.classify.wrist_step_deg"),
     ("[api]\nport = 'eighty'\n", {}, "api.port"),
     ("[store]\nurl = 'mysql://x'\n", {}, "store.url"),
     ("[[api.tokens]]\ntoken = 'short'\nrole = 'operator'\n", {}, "api.tokens.0.token"),
@@ -104,3 +107,28 @@ def test_the_sim_mesh_default_matches_the_simulator():
     from app.settings import Settings
 
     assert Settings().sim.mesh_vertices == DEFAULT_MESH_VERTICES
+
+
+def test_with_no_garment_svm_the_classify_stage_says_so_when_it_is_used(tmp_path):
+    from app.bootstrap import classify_settings
+    from domain.errors import WeightsUnavailable
+
+    settings = load_settings(write(tmp_path, "[stages.classify]\nmin_confidence = 0.7\n"),
+                             environ={})
+    config = classify_settings(settings)  # the worker starts: nothing is read yet
+    assert config.min_confidence == 0.7
+    assert (config.step_deg, config.limit_deg) == (10.0, 165.0)
+    with pytest.raises(WeightsUnavailable, match="garment SVM"):
+        config.classifier()
+
+
+def test_a_garment_svm_that_cannot_be_read_stops_the_worker_at_start(tmp_path):
+    from app.bootstrap import classify_settings
+    from domain.errors import FoldcellError
+
+    bad = tmp_path / "svm.json"
+    bad.write_text("{not json")
+    settings = load_settings(write(tmp_path, f"[stages.classify]\nsvm = '{bad}'\n"),
+                             environ={})
+    with pytest.raises(FoldcellError):
+        classify_settings(settings)

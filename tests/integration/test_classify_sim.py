@@ -1,0 +1,77 @@
+"""The classify stage's look on the simulated cell: the planner turns the holding wrist through
+the views, the hanging camera sees the garment turn, and the fused cloud is the garment
+(compared with the simulator's own cloth); the category comes from a scripted classifier,
+since no garment SVM ships yet."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from adapters.sim.cell import SimCell
+from adapters.sim.config import SimConfig
+from domain.garments import GarmentCategory
+from domain.jobs import Job, Scenario, Stage
+from domain.outcomes import OutcomeKind
+from state_machine.context import ClassifySettings, CloudClassifier, StageContext, StageSettings
+from state_machine.stages.classify import ClassifyStage
+from tests.unit.fakes import MemoryArtifacts
+
+pytestmark = pytest.mark.slow
+
+
+class Sure(CloudClassifier):
+    def __init__(self) -> None:
+        self.clouds: list[npt.NDArray[np.float32]] = []
+
+    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        self.clouds.append(cloud)
+        return "shorts", {"shorts": 0.9, "towel": 0.1}
+
+
+@pytest.fixture
+def sim() -> Iterator[SimCell]:
+    with SimCell(SimConfig(seed=7), mesh_vertices=300) as cell:
+        yield cell
+
+
+def test_a_look_turns_the_held_garment_and_fuses_the_garment_it_sees(sim: SimCell) -> None:
+    sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(3), by_lowest=False,
+                       item=0)
+    held = sim.truth.grasped_point()
+    assert held is not None
+    cell = sim.cell()
+    classifier = Sure()
+    saved: dict[str, Any] = {}
+    job = Job.new(job_id="j1", cell="cell-1", scenario=Scenario.HANGING,
+                  garments=[GarmentCategory.SHORTS], seed=3, now=datetime.now(UTC))
+    ctx = StageContext(
+        job=job, stage=Stage.CLASSIFY, attempt=1, in_doubt=False, cell=cell,
+        settings=StageSettings(classify=ClassifySettings(classifier=lambda: classifier,
+                                                         step_deg=30.0)),
+        artifacts=MemoryArtifacts(), _checkpoint=lambda: None, _progress=lambda f, m: None,
+        _artifact=lambda ref: None, _save=lambda s: saved.update(json.loads(json.dumps(s))),
+        saved={})
+    outcome = ClassifyStage().run(ctx)
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    # The wrist came back where it started, still holding: nothing let go.
+    assert saved["holder"] == held[0]
+    assert not cell.arm(held[0]).state().gripper_open
+    assert outcome.measurements["views"] >= 10
+    # The lowest point the stage found on its fused surface is where the cloth hangs lowest.
+    cloth = sim.workspace.garments[0].vertices(sim.world)
+    lowest = np.array(saved["looks"][0]["lowest"])
+    truth = cloth[np.argmin(cloth[:, 2])]
+    print("lowest found", lowest, "the cloth's lowest vertex", truth)
+    # Within 3 cm in height (the fusion's voxels are 7.8 mm; the cloth still sways), and
+    # under the same part of the garment.
+    assert abs(lowest[2] - truth[2]) < 0.03
+    assert np.linalg.norm(lowest[:2] - truth[:2]) < 0.15
+    (cloud,) = classifier.clouds
+    assert cloud.shape == (1024, 3)
