@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from threadpoolctl import threadpool_limits
 
 from domain.errors import InvalidInput, PerceptionFailed
 from domain.frames import DepthImage, Intrinsics, Transform
@@ -64,9 +65,12 @@ class Box:
 
     def holds(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """Which of ``points`` (P, 3) lie inside."""
-        inside: npt.NDArray[np.bool_] = np.all((points >= self.lo) & (points <= self.hi), axis=1)
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        inside: npt.NDArray[np.bool_] = (x >= self.lo[0]) & (x <= self.hi[0])
+        inside &= (y >= self.lo[1]) & (y <= self.hi[1])
+        inside &= (z >= self.lo[2]) & (z <= self.hi[2])
         if self.radius is not None:
-            inside &= points[:, 0] ** 2 + points[:, 1] ** 2 <= self.radius**2
+            inside &= x * x + y * y <= self.radius**2
         return inside
 
 
@@ -98,6 +102,15 @@ def fuse(views: Sequence[DepthView], box: Box, voxel_m: float = VOXEL_M,
     over the voxels of ``box``; depth outside the box is dropped first."""
     if not views:
         raise InvalidInput("no depth views to fuse")
+    # The products here are (N, 3) by (3, 3): OpenBLAS splits each over threads for nothing,
+    # and with the machine's cores busy its threads wait on each other (measured: the whole
+    # fusion 1.1-1.9 s of CPU with its threads, 0.4 s with one).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fuse(views, box, voxel_m, truncation_voxels)
+
+
+def _fuse(views: Sequence[DepthView], box: Box, voxel_m: float,
+          truncation_voxels: float) -> TsdfVolume:
     lo, hi = np.asarray(box.lo, dtype=np.float64), np.asarray(box.hi, dtype=np.float64)
     shape = tuple(int(s) for s in np.ceil((hi - lo) / voxel_m).astype(int) + 1)
     mu = truncation_voxels * voxel_m
@@ -173,7 +186,9 @@ def _camera_points(view: DepthView, box: Box) -> npt.NDArray[np.float64]:
         ys, xs = np.nonzero((crop >= near) & (crop <= far))
     z = crop[ys, xs].astype(np.float64)
     cam = np.column_stack([(xs + (x0 - k.cx)) / k.fx * z, (ys + (y0 - k.cy)) / k.fy * z, z])
-    points = cam @ view.camera_to_object[:3, :3].T + view.camera_to_object[:3, 3]
+    # numpy multiplies by a transposed (strided) matrix without BLAS: 10x slower (measured).
+    points = cam @ np.ascontiguousarray(view.camera_to_object[:3, :3].T)
+    points += view.camera_to_object[:3, 3]
     out: npt.NDArray[np.float64] = points[box.holds(points)]
     return out
 
@@ -182,20 +197,34 @@ def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
                     ) -> npt.NDArray[np.float32]:
     """The signed distance along the optical axis from each voxel centre (N, 3) to the
     surface the view measured at its pixel (positive in front); NaN where there is none."""
-    to_camera = np.linalg.inv(view.camera_to_object).astype(np.float32)
-    cam = centres @ to_camera[:3, :3].T
-    cam += to_camera[:3, 3]
     k = view.intrinsics
+    intrinsics = np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+    # One 3x4 projection (K [R | t]): u z, v z and z of every centre in one product.
+    projection = (intrinsics @ np.linalg.inv(view.camera_to_object)[:3, :]).astype(np.float32)
+    uvz = centres @ np.ascontiguousarray(projection[:, :3].T)  # contiguous: BLAS
+    uvz += projection[:, 3]
+    z = uvz[:, 2]
     depth = np.asarray(view.depth, dtype=np.float32)
     h, w = depth.shape
-    z = cam[:, 2]
+    # A border of NaN round the depth map: a centre projecting outside it reads NaN (no
+    # depth), with no mask over all the centres.
+    padded = np.full((h + 2, w + 2), np.nan, dtype=np.float32)
+    padded[1:-1, 1:-1] = depth
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(cam[:, 0] / z * np.float32(k.fx) + np.float32(k.cx))
-        v = np.rint(cam[:, 1] / z * np.float32(k.fy) + np.float32(k.cy))
-    seen = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    pixel = np.where(seen, v * w + u, 0).astype(np.intp)
-    out: npt.NDArray[np.float32] = np.where(seen, depth.reshape(-1)[pixel] - z, np.nan
-                                            ).astype(np.float32, copy=False)
+        inverse = np.float32(1.0) / z
+        u = uvz[:, 0] * inverse
+        v = uvz[:, 1] * inverse
+    # Nearest pixel (the +1.5 is the border and the rounding), clipped onto the border.
+    np.clip(u + np.float32(1.5), 0.0, w + 1, out=u)
+    np.clip(v + np.float32(1.5), 0.0, h + 1, out=v)
+    pixel = v.astype(np.intp)
+    pixel *= w + 2
+    pixel += u.astype(np.intp)
+    out: npt.NDArray[np.float32] = padded.reshape(-1)[pixel]
+    out -= z
+    behind = z <= 1e-6
+    if behind.any():  # the box reaches behind the camera: those centres are unseen
+        out[behind] = np.nan
     return out
 
 
