@@ -193,7 +193,7 @@ class ClassifyStageSettings(StageSettingsModel):
     min_confidence: float = Field(0.5, gt=0.0, le=1.0)
     regrasp: bool = True
     wrist_step_deg: float = Field(10.0, gt=0.0, le=90.0)
-    wrist_limit_deg: float = Field(165.0, ge=0.0, lt=180.0)
+    wrist_limit_deg: float = Field(165.0, gt=0.0, lt=180.0)
     wrist_rate_rad_s: float = Field(1.0, gt=0.0, le=3.0)
     settle_s: float = Field(0.25, ge=0.0, le=5.0)
 

@@ -6,6 +6,7 @@ World frame: origin at the table-top centre, z up, x to the robot's right, y awa
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from domain.errors import InvalidInput
@@ -30,3 +31,30 @@ class Pose:
         if len(self.orientation) != 4 or not math.isclose(norm, 1.0, abs_tol=1e-6):
             raise InvalidInput(
                 f"pose orientation must be a unit quaternion, got {self.orientation!r}")
+
+    def as_list(self) -> list[float]:
+        """(x, y, z, qx, qy, qz, qw): the pose as JSON keeps it (a stage's committed state)."""
+        return [*map(float, self.position), *map(float, self.orientation)]
+
+    @classmethod
+    def from_list(cls, values: Sequence[float]) -> Pose:
+        """The pose of :meth:`as_list`'s seven numbers (the quaternion renormalised: JSON's
+        decimals round it)."""
+        if len(values) != 7:
+            raise InvalidInput(f"a pose is 7 numbers (x, y, z, qx, qy, qz, qw), got {values!r}")
+        norm = math.sqrt(sum(float(v) ** 2 for v in values[3:7]))
+        if not norm > 0.0:
+            raise InvalidInput(f"a pose's quaternion cannot be zero, got {values!r}")
+        q = tuple(float(v) / norm for v in values[3:7])
+        return cls((float(values[0]), float(values[1]), float(values[2])),
+                   (q[0], q[1], q[2], q[3]))
+
+
+def yawed(q: Quaternion, yaw: float) -> Quaternion:
+    """The orientation ``q`` turned by ``yaw`` (rad) about the world's vertical (the rotation
+    applied after ``q``): a tool pointing down turned about its own axis (thesis §3.9's
+    approach directions, §6.1's wrist turns)."""
+    cz, sz = math.cos(yaw / 2), math.sin(yaw / 2)
+    x, y, z, w = q
+    # (0, 0, sz, cz) ⊗ (x, y, z, w)
+    return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)

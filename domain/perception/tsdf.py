@@ -210,10 +210,13 @@ def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
     # depth), with no mask over all the centres.
     padded = np.full((h + 2, w + 2), np.nan, dtype=np.float32)
     padded[1:-1, 1:-1] = depth
+    behind = z <= 1e-6
     with np.errstate(divide="ignore", invalid="ignore"):
         inverse = np.float32(1.0) / z
-        u = uvz[:, 0] * inverse
-        v = uvz[:, 1] * inverse
+    if behind.any():  # the box reaches behind the camera: those centres are unseen
+        inverse[behind] = 0.0  # (and no NaN reaches the integer pixel indices)
+    u = uvz[:, 0] * inverse
+    v = uvz[:, 1] * inverse
     # Nearest pixel (the +1.5 is the border and the rounding), clipped onto the border.
     np.clip(u + np.float32(1.5), 0.0, w + 1, out=u)
     np.clip(v + np.float32(1.5), 0.0, h + 1, out=v)
@@ -222,9 +225,7 @@ def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
     pixel += u.astype(np.intp)
     out: npt.NDArray[np.float32] = padded.reshape(-1)[pixel]
     out -= z
-    behind = z <= 1e-6
-    if behind.any():  # the box reaches behind the camera: those centres are unseen
-        out[behind] = np.nan
+    out[behind] = np.nan
     return out
 
 

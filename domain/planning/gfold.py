@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from domain.errors import InvalidInput
-from domain.geometry import Quaternion
+from domain.geometry import Quaternion, yawed
 
 Points3 = npt.NDArray[np.float64]
 """(N, 3) world metres."""
@@ -108,7 +108,7 @@ def approach_orientations(count: int = 5, spread_rad: float = math.radians(60.0)
         if len(offsets) < count:
             offsets.append(-k * step)
         k += 1
-    return [_yawed(TOOL_DOWN, base + o) for o in offsets]
+    return [yawed(TOOL_DOWN, base + o) for o in offsets]
 
 
 def tilted(q: Quaternion, tilt_rad: float) -> Quaternion:
@@ -142,9 +142,3 @@ def _multiply(a: Quaternion, b: Quaternion) -> Quaternion:
             aw * bw - ax * bx - ay * by - az * bz)
 
 
-def _yawed(q: Quaternion, yaw: float) -> Quaternion:
-    """``q`` turned by ``yaw`` about the world's vertical (the rotation applied after q)."""
-    cz, sz = math.cos(yaw / 2), math.sin(yaw / 2)
-    x, y, z, w = q
-    # (0, 0, sz, cz) ⊗ (x, y, z, w)
-    return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)

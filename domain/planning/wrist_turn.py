@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from domain.errors import InvalidInput
 from domain.frames import Transform
-from domain.geometry import Pose, Quaternion, Vector3
+from domain.geometry import Pose, Quaternion, Vector3, yawed
 from domain.motion import Trajectory
 
 REGRASP_ABOVE_M = 0.015
@@ -46,21 +46,16 @@ def view_yaws(step_deg: float, limit_deg: float,
     return [start + k * step for k in range(n + 1)]
 
 
-def yawed(q: Quaternion, yaw: float) -> Quaternion:
-    """The orientation ``q`` turned by ``yaw`` (rad) about the world's vertical."""
-    cz, sz = math.cos(yaw / 2), math.sin(yaw / 2)
-    x, y, z, w = q
-    return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)
-
-
 def turned(pose: Pose, yaw: float) -> Pose:
-    """``pose`` turned by ``yaw`` (rad) about the vertical through its own position."""
+    """``pose`` turned by ``yaw`` (rad) about the vertical through its own position: one view
+    of thesis §6.1's rotation in front of the stationary sensor."""
     return Pose(pose.position, yawed(pose.orientation, yaw))
 
 
 def turn_path(pose: Pose, start_yaw: float, end_yaw: float, step_rad: float) -> list[Pose]:
     """The poses from ``pose`` turned by ``start_yaw`` to it turned by ``end_yaw``, no two
-    neighbours more than ``step_rad`` apart (a planner interpolates a turn the short way)."""
+    neighbours more than ``step_rad`` apart (a planner interpolates a turn the short way):
+    the wrist's way between two of thesis §6.1's views."""
     n = max(1, math.ceil(abs(end_yaw - start_yaw) / step_rad - 1e-9))
     return [turned(pose, start_yaw + (end_yaw - start_yaw) * k / n) for k in range(1, n + 1)]
 
@@ -90,13 +85,14 @@ def paced(trajectory: Trajectory, turn_rad: float, max_rate_rad_s: float,
 
 def yaw_between(reference: Pose, pose: Pose) -> float:
     """How far (rad, in (-π, π]) ``pose``'s orientation is turned about the vertical from
-    ``reference``'s."""
+    ``reference``'s: the wrist angle of thesis §6.1, read from the tool's pose."""
     turn = pose_matrix(pose)[:3, :3] @ pose_matrix(reference)[:3, :3].T
     return math.atan2(float(turn[1, 0]), float(turn[0, 0]))
 
 
 def pose_matrix(pose: Pose) -> Transform:
-    """``pose`` as a (4, 4) transform of its frame into the world's."""
+    """``pose`` as a (4, 4) transform of its frame into the world's (the tool's pose that
+    places a view's camera in the garment's frame, thesis §6.1)."""
     x, y, z, w = pose.orientation
     out: Transform = np.eye(4)
     out[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -107,7 +103,8 @@ def pose_matrix(pose: Pose) -> Transform:
 
 
 def matrix_quaternion(rotation: npt.ArrayLike) -> Quaternion:
-    """The unit quaternion (x, y, z, w) of a (3, 3) rotation matrix (Shepperd's method)."""
+    """The unit quaternion (x, y, z, w) of a (3, 3) rotation matrix (Shepperd's method), for
+    the grasp orientations of thesis §4.3's regrasp."""
     m = np.asarray(rotation, dtype=np.float64)
     trace = float(np.trace(m))
     if trace > 0:
@@ -128,7 +125,8 @@ def matrix_quaternion(rotation: npt.ArrayLike) -> Quaternion:
 
 def grasp_orientation(approach: npt.ArrayLike, closing: npt.ArrayLike) -> Quaternion:
     """The tool pointing along ``approach`` (its z axis) with its fingers closing along
-    ``closing`` (its y axis; made perpendicular to ``approach``)."""
+    ``closing`` (its y axis; made perpendicular to ``approach``): one approach direction of
+    thesis §3.9, for the regrasp of §4.3."""
     z = np.asarray(approach, dtype=np.float64)
     y = np.asarray(closing, dtype=np.float64)
     if np.linalg.norm(z) < 1e-9:
@@ -166,9 +164,10 @@ def regrasp_poses(lowest: Vector3, from_side: float) -> list[tuple[Pose, Pose]]:
 
 
 def parked(rest: Pose) -> Pose:
-    """Where an arm waits out of the way of a garment the other arm holds: the other arm's
-    rest pose ``rest`` mirrored across the plane x = 0, its orientation kept (the two arms
-    are alike, stand side by side and face the same way, so their rest poses differ by
-    the bases' offset along x alone)."""
+    """Where an arm waits out of the way of a garment the other arm holds after the regrasp
+    of thesis §4.3: the other arm's rest pose ``rest`` mirrored across the plane x = 0, its
+    orientation kept. That is the other arm's own rest pose on a cell like CloPeMa's and the
+    simulated one: two alike arms facing the same way, their bases symmetric about x = 0,
+    each resting straight above its base. (A cell built otherwise needs its own pose.)"""
     x, y, z = rest.position
     return Pose((-x, y, z), rest.orientation)

@@ -1,7 +1,9 @@
 """The classify stage: a garment held by one gripper is turned in front of the stationary
 hanging camera, its depth views fused into one cloud, and the cloud named by KnnNet's features
 and the linear SVM (thesis ch. 6); an unsure answer asks for a regrasp of the lowest point and
-a second look (thesis §4.3), at most once.
+a second look (thesis §4.3), at most once. (The CloPeMa pipeline of §4.3 regrasps the lowest
+point before it classifies, every time; here the regrasp is the fallback of an unsure look,
+as issue 9 asks: a garment the first look names surely is not handed over at all.)
 
 One look: the holding arm turns its tool about the vertical from -165° to +165° in 10° steps
 (``stages.classify``), resting at each view while the garment settles, and the hanging camera
@@ -19,7 +21,10 @@ turns are relative to it, so a look cut off mid-turn starts again from the same 
 look's result (category, probabilities, the lowest point), and the regrasp as *pending* before
 its first motion, then as done. A restart re-perceives: it reads who holds the garment from
 the grippers and carries on from there; a look cut off is taken again from the start (it
-moves the wrist only), a regrasp cut off goes on from the step the grippers show.
+moves the wrist only), a regrasp cut off goes on from the step the grippers show. A gripper
+reads closed whether or not it caught anything, so the new holder's catch is committed as soon
+as it is seen, and the old holder lets go only after that; a catch not committed is undone
+(the new gripper opens and backs out) and the garment is looked at afresh.
 
 Failures: ``weights_unavailable`` (no SVM configured or shipped), ``grasp_failed`` (no arm, or
 both, holds the garment; the free arm closed on nothing), ``ik_failed`` / ``plan_failed`` (the
@@ -147,19 +152,18 @@ class ClassifyStage:
     def _run(self, ctx: StageContext, config: ClassifySettings, classifier: CloudClassifier,
              state: dict[str, Any]) -> StageOutcome:
         if "rest" not in state:
-            state["rest"] = {n: _pose_list(ctx.cell.arm(n).state().tcp)
+            state["rest"] = {n: ctx.cell.arm(n).state().tcp.as_list()
                              for n in sorted(ctx.cell.arms)}
             ctx.save(state)
         holder = self._resume(ctx, state)
         if "reference" not in state:
             state["holder"] = holder
-            state["reference"] = _pose_list(ctx.cell.arm(holder).state().tcp)
+            state["reference"] = ctx.cell.arm(holder).state().tcp.as_list()
             ctx.save(state)
         looks: list[dict[str, Any]] = list(state.get("looks", []))
         looks_wanted = 1 + int(bool(state.get("regrasped")))
         while len(looks) < looks_wanted:
-            look = self._look(ctx, config, classifier, holder, _pose(state["reference"]),
-                              n=len(looks) + 1)
+            look = self._look(ctx, config, classifier, holder, state, n=len(looks) + 1)
             looks.append(look.record())
             state["looks"] = looks
             ctx.save(state)
@@ -173,8 +177,7 @@ class ClassifyStage:
                 f"{last['category']} at {last['confidence']:.0%}, under the "
                 f"{config.min_confidence:.0%} asked (stages.classify.min_confidence)")
         holder = self._regrasp(ctx, state, holder, tuple(last["lowest"]))
-        look = self._look(ctx, config, classifier, holder, _pose(state["reference"]),
-                          n=len(looks) + 1)
+        look = self._look(ctx, config, classifier, holder, state, n=len(looks) + 1)
         looks.append(look.record())
         state["looks"] = looks
         ctx.save(state)
@@ -188,25 +191,31 @@ class ClassifyStage:
 
     def _resume(self, ctx: StageContext, state: dict[str, Any]) -> str:
         """Who holds the garment now, read from the grippers; a regrasp cut off is carried
-        on from the step they show."""
+        on from the step they show. (So ``ctx.in_doubt`` needs nothing of its own: every
+        attempt starts from what the grippers and the tool's pose say.)"""
         closed = sorted(n for n in ctx.cell.arms if not ctx.cell.arm(n).state().gripper_open)
         pending = state.get("regrasp")
         if pending and not state.get("regrasped"):
             old, new = str(pending["from"]), str(pending["to"])
-            if closed == sorted([old, new]):  # the new arm holds; the old one had not let go
+            # A gripper reads closed whether or not it caught anything: the old one lets go
+            # only if the new one's close was seen to hold (and committed as such).
+            held = bool(pending.get("held"))
+            if held and closed == sorted([old, new]):  # the old one had not let go yet
                 self._hand_over(ctx, state, old, new)
                 return new
-            if closed == [new]:  # let go, perhaps not out of the way yet
+            if held and closed == [new]:  # let go, perhaps not out of the way yet
                 self._hand_over(ctx, state, old, new, let_go=False)
                 return new
-            if closed == [old]:  # the new arm never closed: back to rest, and look again
-                self._to_rest(ctx, state, new)
-                state.pop("regrasp")
-                ctx.save(state)
-                return old
+            if old in closed:  # the new arm never held: back to rest, and look afresh
+                if new in closed:
+                    ctx.checkpoint()
+                    ctx.cell.arm(new).open_gripper()
+                self._abandon_regrasp(ctx, state, new)
+                closed = [old]
         if len(closed) != 1:
-            held = "no arm holds" if not closed else "both arms hold"
-            raise GraspFailed(f"{held} the garment; classify needs it hanging from one gripper")
+            held_by = "no arm holds" if not closed else "both arms hold"
+            raise GraspFailed(f"{held_by} the garment; classify needs it hanging from one "
+                              "gripper")
         if state.get("holder") not in (None, closed[0]):
             raise GraspFailed(f"the garment was held by {state['holder']} and is now held by "
                               f"{closed[0]}: something moved it that classify did not")
@@ -215,18 +224,16 @@ class ClassifyStage:
     # -- one look -----------------------------------------------------------------------------
 
     def _look(self, ctx: StageContext, config: ClassifySettings, classifier: CloudClassifier,
-              holder: str, reference: Pose, n: int) -> _Look:
-        """Turn the wrist through the views, capture each, turn back, fuse and classify."""
+              holder: str, state: dict[str, Any], n: int) -> _Look:
+        """Turn the wrist through the views, capture each, turn back, fuse and classify
+        (thesis §6.1)."""
         planner = ctx.cell.require_planner()
         camera = ctx.cell.camera(config.camera)
         arm = ctx.cell.arm(holder)
+        reference = Pose.from_list(state["reference"])
         step = math.radians(config.step_deg)
         # A look cut off mid-turn left the tool turned: first back to where it started.
-        now_yaw = yaw_between(reference, arm.state().tcp)
-        if abs(now_yaw) > 1e-3:
-            back = planner.cartesian(holder, turn_path(reference, now_yaw, 0.0,
-                                                       TURN_WAYPOINT_RAD))
-            ctx.execute(holder, paced(back, now_yaw, config.wrist_rate_rad_s, config.settle_s))
+        self._turn_back(ctx, config, holder, state)
         yaws = view_yaws(config.step_deg, config.limit_deg,
                          self._reach(planner, holder, reference, step, config.limit_deg))
         # Every turn is planned before the first moves: a look that cannot be made moves
@@ -239,17 +246,27 @@ class ClassifyStage:
             dwell = config.settle_s if len(plans) < len(yaws) else 0.0
             plans.append(paced(trajectory, yaw - now_yaw, config.wrist_rate_rad_s, dwell))
             now_yaw, joints = yaw, trajectory.positions[-1].tolist()
+        # The turns may pass ±180° (a wrist with 250° left one way): what is committed lets a
+        # restart tell a tool turned 200° from one turned -160°.
+        state["turning"] = [yaws[0], yaws[-1]]
+        ctx.save(state)
         views: list[HangingView] = []
-        for k, trajectory in enumerate(plans):
-            ctx.execute(holder, trajectory)
-            if k == len(yaws):
-                break
-            frame = camera.capture()
-            if frame.depth is None:
-                raise PerceptionFailed(f"the {config.camera} camera gives no depth")
-            views.append(HangingView(frame.depth, frame.intrinsics, frame.camera_to_world,
-                                     pose_matrix(arm.state().tcp)))
-            ctx.progress((n - 1 + (k + 1) / len(yaws)) / 2, f"look {n}: view {k + 1}")
+        try:
+            for k, trajectory in enumerate(plans):
+                ctx.execute(holder, trajectory)
+                if k == len(yaws):
+                    break
+                frame = camera.capture()
+                if frame.depth is None:
+                    raise PerceptionFailed(f"the {config.camera} camera gives no depth")
+                views.append(HangingView(frame.depth, frame.intrinsics, frame.camera_to_world,
+                                         pose_matrix(arm.state().tcp)))
+                ctx.progress((n - 1 + (k + 1) / len(yaws)) / 2, f"look {n}: view {k + 1}")
+        except (PerceptionFailed, InvalidInput):
+            self._turn_back(ctx, config, holder, state)  # not left turned for the next stage
+            raise
+        state.pop("turning")
+        ctx.save(state)
         seen = fuse_hanging(views, np.random.default_rng(config.seed + n))
         begun = time.perf_counter()
         category, probabilities = classifier.classify(seen.cloud)
@@ -266,6 +283,21 @@ class ClassifyStage:
         ctx.store_artifact(f"look-{n}.json", json.dumps(look.record(), indent=1).encode(),
                            "application/json")
         return look
+
+    def _turn_back(self, ctx: StageContext, config: ClassifySettings, holder: str,
+                   state: dict[str, Any]) -> None:
+        """Turn the holder's tool back to the reference pose if it is not there."""
+        reference = Pose.from_list(state["reference"])
+        now_yaw = yaw_between(reference, ctx.cell.arm(holder).state().tcp)
+        if "turning" in state:  # the turn that was under way, unwrapped into its range
+            lo, hi = state["turning"]
+            now_yaw = min((now_yaw + k * 2.0 * math.pi for k in (-1, 0, 1)),
+                          key=lambda y: max(lo - y, 0.0, y - hi))
+        if abs(now_yaw) > 1e-3:
+            back = ctx.cell.require_planner().cartesian(
+                holder, turn_path(reference, now_yaw, 0.0, TURN_WAYPOINT_RAD))
+            ctx.execute(holder, paced(back, now_yaw, config.wrist_rate_rad_s, config.settle_s))
+        state.pop("turning", None)
 
     def _reach(self, planner: Planner, holder: str, reference: Pose, step: float,
                limit_deg: float) -> tuple[float, float]:
@@ -300,34 +332,48 @@ class ClassifyStage:
             raise GraspFailed("a regrasp needs a second arm")
         new = free[0]
         planner = ctx.cell.require_planner()
-        side = _pose(state["rest"][new]).position[0] or (1.0 if new == "right" else -1.0)
+        side = Pose.from_list(state["rest"][new]).position[0] or (1.0 if new == "right" else -1.0)
         point = (lowest[0], lowest[1], max(lowest[2], MIN_REGRASP_HEIGHT_M))
-        to_approach, descend = self._plan_regrasp(planner, new, regrasp_poses(point, side))
-        state["regrasp"] = {"from": holder, "to": new, "lowest": list(point)}
+        approach, to_approach, descend = self._plan_regrasp(planner, new,
+                                                            regrasp_poses(point, side))
+        state["regrasp"] = {"from": holder, "to": new, "lowest": list(point),
+                            "approach": approach.as_list()}
         ctx.save(state)
         ctx.execute(new, to_approach)
         ctx.execute(new, descend)
         ctx.checkpoint()
         if not ctx.cell.arm(new).close_gripper().holding:
             ctx.cell.arm(new).open_gripper()
-            self._to_rest(ctx, state, new)
-            state.pop("regrasp")
-            state["looks"] = state["looks"][:-1]  # the next attempt looks afresh
-            ctx.save(state)
+            self._abandon_regrasp(ctx, state, new)
             raise RegraspMissed(f"the {new} gripper closed on nothing at the lowest point")
+        state["regrasp"]["held"] = True
+        ctx.save(state)
         self._hand_over(ctx, state, holder, new)
         return new
 
+    def _abandon_regrasp(self, ctx: StageContext, state: dict[str, Any], arm: str) -> None:
+        """``arm``, open, backs out the way it came in and goes back to rest; the look that
+        asked for the regrasp is dropped, so the next one sees the garment afresh (the
+        approach may have moved it)."""
+        planner = ctx.cell.require_planner()
+        approach = state["regrasp"].get("approach")
+        if approach is not None:
+            ctx.execute(arm, planner.cartesian(arm, [Pose.from_list(approach)]))
+        ctx.execute(arm, planner.plan(arm, Pose.from_list(state["rest"][arm])))
+        state.pop("regrasp")
+        state["looks"] = state.get("looks", [])[:-1]
+        ctx.save(state)
+
     def _plan_regrasp(self, planner: Planner, arm: str, ways: list[tuple[Pose, Pose]]
-                      ) -> tuple[Trajectory, Trajectory]:
-        """The first of ``ways`` (approach, grasp) that plans: to the approach pose, then
-        straight in to the grasp."""
+                      ) -> tuple[Pose, Trajectory, Trajectory]:
+        """The first of ``ways`` (approach, grasp) that plans: its approach pose, the way
+        there, and the way straight in to the grasp."""
         failure: PlanningFailed | IkFailed | None = None
         for approach, grasp in ways:
             try:
                 to_approach = planner.plan(arm, approach)
-                return to_approach, planner.cartesian(arm, [grasp],
-                                                      start=to_approach.positions[-1].tolist())
+                return approach, to_approach, planner.cartesian(
+                    arm, [grasp], start=to_approach.positions[-1].tolist())
             except (PlanningFailed, IkFailed) as exc:
                 failure = exc
         assert failure is not None
@@ -338,36 +384,21 @@ class ClassifyStage:
         """``new`` holds: ``old`` lets go and moves out of the way; ``new`` carries the garment
         to the reference pose."""
         planner = ctx.cell.require_planner()
+        # Both motions are planned before anything lets go: a plan that fails leaves the
+        # garment held by both, not hanging low from the new holder alone. The old arm's own
+        # rest pose is where it held the garment: it goes to the new holder's rest pose
+        # mirrored to its side, clear of the other arm, which then carries the garment up
+        # through where it was.
+        park = planner.plan(old, parked(Pose.from_list(state["rest"][new])))
+        carry = planner.cartesian(new, [Pose.from_list(state["reference"])])
         ctx.checkpoint()
         if let_go:
             ctx.cell.arm(old).open_gripper()
-        # Its own rest pose is where it held the garment: it goes to the new holder's rest
-        # pose mirrored to its side (the arms are alike and stand side by side), planned
-        # clear of the other arm, which then carries the garment up through where it was.
-        ctx.execute(old, planner.plan(old, parked(_pose(state["rest"][new]))))
-        reference = _pose(state["reference"])
-        ctx.execute(new, planner.cartesian(new, [reference]))
+        ctx.execute(old, park)
+        ctx.execute(new, carry)
         state["regrasped"] = True
         state["holder"] = new
         ctx.save(state)
-
-    def _to_rest(self, ctx: StageContext, state: dict[str, Any], arm: str) -> None:
-        """``arm`` back level out of the garment, then to its rest pose."""
-        planner = ctx.cell.require_planner()
-        here = ctx.cell.arm(arm).state().tcp
-        side = _pose(state["rest"][arm]).position[0]
-        out = (here.position[0] + math.copysign(0.12, side or 1.0), here.position[1],
-               here.position[2])
-        ctx.execute(arm, planner.cartesian(arm, [Pose(out, here.orientation)]))
-        ctx.execute(arm, planner.plan(arm, _pose(state["rest"][arm])))
-
-
-def _pose_list(pose: Pose) -> list[float]:
-    return [*pose.position, *pose.orientation]
-
-
-def _pose(values: list[float]) -> Pose:
-    return Pose((values[0], values[1], values[2]), (values[3], values[4], values[5], values[6]))
 
 
 def _measure(state: dict[str, Any]) -> dict[str, Measurement]:
@@ -385,6 +416,7 @@ def _measure(state: dict[str, Any]) -> dict[str, Measurement]:
 
 
 def register(registry: StageRegistry) -> None:
-    """The classify stage (issue 9)."""
+    """The classify stage (thesis ch. 6: §6.1's views and fusion, §6.7's SVM; §4.3's
+    regrasp)."""
     registry.register(Stage.CLASSIFY, ClassifyStage)
 

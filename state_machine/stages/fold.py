@@ -28,7 +28,6 @@ import contextlib
 import dataclasses
 import functools
 import itertools
-import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -196,7 +195,7 @@ class FoldStage:
     def _run(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
              timer: _Timer) -> StageOutcome:
         if "rest" not in state:
-            state["rest"] = {n: _pose_list(ctx.cell.arm(n).state().tcp)
+            state["rest"] = {n: ctx.cell.arm(n).state().tcp.as_list()
                              for n in sorted(ctx.cell.arms)}
             ctx.save(state)
         if ctx.in_doubt or "pending" in state:
@@ -494,7 +493,7 @@ class FoldStage:
         if len(left) == 2:
             t0 = time.perf_counter()
             try:
-                both = {a: planner.plan(a, _pose(state["rest"][a])) for a in left}
+                both = {a: planner.plan(a, Pose.from_list(state["rest"][a])) for a in left}
             except (IkFailed, PlanningFailed):
                 both = {}
             timer.planning_s += time.perf_counter() - t0
@@ -507,7 +506,7 @@ class FoldStage:
             for arm in left:
                 t0 = time.perf_counter()
                 try:
-                    plan = planner.plan(arm, _pose(state["rest"][arm]))
+                    plan = planner.plan(arm, Pose.from_list(state["rest"][arm]))
                     timer.planning_s += time.perf_counter() - t0
                     self._move(ctx, {arm: plan}, timer, "way to rest")
                 except (IkFailed, PlanningFailed) as exc:
@@ -559,7 +558,7 @@ class FoldStage:
             self._to_rest(ctx, state, timer, sorted(ctx.cell.arms))
         except (IkFailed, PlanningFailed) as exc:
             stuck = [n for n in sorted(ctx.cell.arms) if n not in state["rest"] or not _near_pose(
-                ctx.cell.arm(n).state().tcp, _pose(state["rest"][n]))]
+                ctx.cell.arm(n).state().tcp, Pose.from_list(state["rest"][n]))]
             who = f"{stuck[0]} arm" if len(stuck) == 1 else "arms"
             raise ArmNotAtRest(f"the {who} could not go back to rest: {exc.message}") from exc
 
@@ -667,17 +666,6 @@ def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
 
 def _near_pose(a: Pose, b: Pose, tolerance_m: float = 0.01) -> bool:
     return float(np.linalg.norm(np.subtract(a.position, b.position))) <= tolerance_m
-
-
-def _pose_list(pose: Pose) -> list[float]:
-    return [*map(float, pose.position), *map(float, pose.orientation)]
-
-
-def _pose(values: Sequence[float]) -> Pose:
-    norm = math.sqrt(sum(v * v for v in values[3:7]))
-    q = tuple(float(v) / norm for v in values[3:7])
-    return Pose((float(values[0]), float(values[1]), float(values[2])),
-                q)  # type: ignore[arg-type]
 
 
 def register(registry: StageRegistry) -> None:

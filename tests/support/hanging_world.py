@@ -5,8 +5,9 @@ unit tests.
 The planner's "joints" are the tool pose itself, (x, y, z, qx, qy, qz, qw): an arm that runs a
 trajectory ends with its tool at the last row. The camera renders the ball hung below the
 holding arm's tool (tests.support.hanging_scenes), turned with it. The free arm's gripper
-holds when it closes within 3 cm of the ball's lowest point. Every gripper call of both arms
-goes into one log, in order, so a test can see who let go when.
+catches the ball when it closes within 3 cm of its lowest point; a gripper that opens lets go
+of it, and a ball nobody holds any more is ``dropped``. Every gripper call of both arms goes
+into one log, in order, so a test can see who let go when.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class PosedArm(RecordingArm):
         self.world = world
         self.tcp = at
         self._gripper_open = not closed
+        self.has_ball = closed
 
     def execute(self, trajectory: Trajectory) -> Execution:
         out = super().execute(trajectory)
@@ -55,14 +57,21 @@ class PosedArm(RecordingArm):
     def open_gripper(self) -> None:
         super().open_gripper()
         self.world.log.append((self.name, "open"))
+        if self.has_ball:
+            self.has_ball = False
+            self.world.holding.remove(self.name)
+            if not self.world.holding:
+                self.world.dropped = True
 
     def close_gripper(self) -> Grasp:
         self._record("close_gripper")
         self._gripper_open = False
         self.world.log.append((self.name, "close"))
         near = np.linalg.norm(np.subtract(self.tcp.position, self.world.lowest())) < GRASP_REACH_M
-        holding = bool(near and self.world.free_arm_catches)
-        return Grasp(holding=holding, width_m=0.01 if holding else 0.0)
+        if not self.has_ball and near and self.world.free_arm_catches:
+            self.has_ball = True
+            self.world.holding.append(self.name)
+        return Grasp(holding=self.has_ball, width_m=0.01 if self.has_ball else 0.0)
 
     def state(self) -> ArmState:
         self._record("state")
@@ -82,21 +91,21 @@ class HangingWorld(Camera, Planner):
         self.hung = list(hung if hung is not None else [(scenes.HUNG, scenes.HUNG_RADIUS)])
         self.arms = {n: PosedArm(n, self, HOLDER_AT if n == holder else FREE_AT[n],
                                  closed=n == holder) for n in ("left", "right")}
+        self.holding = [holder]  # the arms holding the ball, the one it hangs from first
         self.free_arm_catches = True
-        self.ik_fails = False
+        self.dropped = False
+        self.ik_fails_from: int | None = None  # the cartesian calls from this one on fail
         self.captures = 0
         self.yaws_seen: list[float] = []  # the holder's yaw (rad) from the start, per capture
+        # (arm, start, waypoints) of every Cartesian path planned, and its last row
         self.cartesian_paths: list[tuple[str, list[Pose]]] = []
+        self.cartesian_starts: list[tuple[str, tuple[float, ...] | None, tuple[float, ...]]] = []
 
     # -- the scene ------------------------------------------------------------------------------
 
     def holder(self) -> PosedArm | None:
-        """The arm holding the ball: the one closed when the other is open, or the one
-        closed at the lowest point when both are."""
-        closed = [a for a in self.arms.values() if not a._gripper_open]
-        if len(closed) == 1:
-            return closed[0]
-        return None
+        """The arm the ball hangs from (the first one to have caught it, while both hold)."""
+        return self.arms[self.holding[0]] if self.holding else None
 
     def lowest(self) -> npt.NDArray[np.float64]:
         """The ball's lowest point (world m) as it hangs from the holder now."""
@@ -136,10 +145,13 @@ class HangingWorld(Camera, Planner):
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
                   start: Sequence[float] | None = None) -> Trajectory:
-        if self.ik_fails:
+        if self.ik_fails_from is not None and len(self.cartesian_paths) + 1 >= self.ik_fails_from:
             raise IkFailed(f"no IK solution for {arm} (scripted)")
         self.cartesian_paths.append((arm, list(waypoints)))
-        return self._trajectory(arm, waypoints)
+        trajectory = self._trajectory(arm, waypoints)
+        self.cartesian_starts.append((arm, None if start is None else tuple(start),
+                                      tuple(trajectory.positions[-1])))
+        return trajectory
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
         return None
