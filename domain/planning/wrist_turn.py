@@ -163,6 +163,24 @@ def regrasp_poses(lowest: Vector3, from_side: float) -> list[tuple[Pose, Pose]]:
     return out
 
 
+LIFT_BELOW_M = 0.10
+LIFT_ASIDE_M = 0.20
+"""After the regrasp the new holder lifts the point it holds to this far under the first
+holder's tool and this far to its own side, before the first one lets go."""
+
+
+def lifted(held: Pose, reference: Pose, side: float) -> Pose:
+    """Where the new holder takes the garment's lowest point before the first holder lets go
+    (thesis §4.3, Fig. 4.2 b): up near the height it hangs from, beside the first holder's
+    tool on the new holder's side (x's sign ``side``). Let go of from there, the rest of the
+    garment falls a little way and hangs clear of the table (measured in the simulator:
+    let go of with the lowest point held half a metre up, the cloth struck the table, sank
+    through it and dragged the new holder's hand under it)."""
+    x, _, z = reference.position
+    return Pose((x + math.copysign(LIFT_ASIDE_M, side if side else 1.0), held.position[1],
+                 max(held.position[2], z - LIFT_BELOW_M)), held.orientation)
+
+
 def parked(rest: Pose) -> Pose:
     """Where an arm waits out of the way of a garment the other arm holds after the regrasp
     of thesis §4.3: the other arm's rest pose ``rest`` mirrored across the plane x = 0, its

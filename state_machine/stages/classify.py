@@ -61,6 +61,7 @@ from domain.perception.cloud_picture import draw_cloud
 from domain.perception.hanging import GARMENT_IN_TOOL, HangingView, fuse_hanging
 from domain.perception.overlay import encode_png
 from domain.planning.wrist_turn import (
+    lifted,
     paced,
     parked,
     pose_matrix,
@@ -381,16 +382,21 @@ class ClassifyStage:
 
     def _hand_over(self, ctx: StageContext, state: dict[str, Any], old: str, new: str, *,
                    let_go: bool = True) -> None:
-        """``new`` holds: ``old`` lets go and moves out of the way; ``new`` carries the garment
-        to the reference pose."""
+        """``new`` holds: it lifts what it holds up beside ``old``, ``old`` lets go and moves
+        out of the way, and ``new`` carries the garment to the reference pose."""
         planner = ctx.cell.require_planner()
-        # Both motions are planned before anything lets go: a plan that fails leaves the
-        # garment held by both, not hanging low from the new holder alone. The old arm's own
+        # Every motion is planned before anything lets go: a plan that fails leaves the
+        # garment held by both, not hanging low from the new holder alone. The new holder
+        # first lifts the lowest point up beside the old one (``lifted``). The old arm's own
         # rest pose is where it held the garment: it goes to the new holder's rest pose
         # mirrored to its side, clear of the other arm, which then carries the garment up
         # through where it was.
+        reference = Pose.from_list(state["reference"])
+        side = Pose.from_list(state["rest"][new]).position[0]
+        lift = planner.cartesian(new, [lifted(ctx.cell.arm(new).state().tcp, reference, side)])
         park = planner.plan(old, parked(Pose.from_list(state["rest"][new])))
-        carry = planner.cartesian(new, [Pose.from_list(state["reference"])])
+        carry = planner.cartesian(new, [reference], start=lift.positions[-1].tolist())
+        ctx.execute(new, lift)
         ctx.checkpoint()
         if let_go:
             ctx.cell.arm(old).open_gripper()
