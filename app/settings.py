@@ -11,9 +11,17 @@ import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -32,6 +40,16 @@ MIN_TOKEN_LENGTH = 16
 OTHER_ENV = frozenset({"CONFIG", "URL", "TOKEN"})
 """``FOLDCELL_*`` variables that are not settings: the config path and the CLI client's."""
 
+
+
+def _is_file(v: Path | None) -> Path | None:
+    if v is not None and not v.is_file():
+        raise ValueError(f"no file at {v}")
+    return v
+
+
+OptionalFile = Annotated[Path | None, AfterValidator(_is_file)]
+"""A file that must exist when it is named."""
 
 class ConfigError(FoldcellError):
     """The configuration cannot be used as it is."""
@@ -122,15 +140,9 @@ class PerceptionSettings(_Section):
     for the simulated cell. A real cell learns its own (``foldcell background learn``,
     ``foldcell models learn``)."""
 
-    background: Path | None = None
-    models: Path | None = None
+    background: OptionalFile = None
+    models: OptionalFile = None
 
-    @field_validator("background", "models")
-    @classmethod
-    def _file_exists(cls, v: Path | None) -> Path | None:
-        if v is not None and not v.is_file():
-            raise ValueError(f"no file at {v}")
-        return v
 
 
 class ZenohSettings(_Section):
@@ -150,10 +162,10 @@ class ZenohSettings(_Section):
     # lines of user:password) and the PEM files of tls/ endpoints.
     user: str | None = None
     password: SecretStr | None = None
-    dictionary_file: Path | None = None
-    tls_root_ca: Path | None = None
-    tls_certificate: Path | None = None
-    tls_private_key: Path | None = None
+    dictionary_file: OptionalFile = None
+    tls_root_ca: OptionalFile = None
+    tls_certificate: OptionalFile = None
+    tls_private_key: OptionalFile = None
     # Any other key of Zenoh's configuration, by its path.
     config: dict[str, Any] = Field(default_factory=dict)
     # The devices the service expects of the cell (the simulated cell's names).
@@ -171,12 +183,6 @@ class ZenohSettings(_Section):
                 raise ValueError(f"{endpoint!r} is not a Zenoh endpoint (e.g. tcp/host:7447)")
         return v
 
-    @field_validator("dictionary_file", "tls_root_ca", "tls_certificate", "tls_private_key")
-    @classmethod
-    def _zenoh_file_exists(cls, v: Path | None) -> Path | None:
-        if v is not None and not v.is_file():
-            raise ValueError(f"no file at {v}")
-        return v
 
 
 class StageSettingsModel(_Section):
@@ -188,8 +194,8 @@ class ClassifyStageSettings(StageSettingsModel):
     the shipped ones), the confidence under which it regrasps the lowest point and looks
     again (once), and how the wrist turns the garment in front of the hanging camera."""
 
-    svm: Path | None = None
-    weights: Path | None = None
+    svm: OptionalFile = None
+    weights: OptionalFile = None
     min_confidence: float = Field(0.5, gt=0.0, le=1.0)
     regrasp: bool = True
     wrist_step_deg: float = Field(10.0, gt=0.0, le=90.0)
@@ -197,12 +203,6 @@ class ClassifyStageSettings(StageSettingsModel):
     wrist_rate_rad_s: float = Field(1.0, gt=0.0, le=3.0)
     settle_s: float = Field(0.25, ge=0.0, le=5.0)
 
-    @field_validator("svm", "weights")
-    @classmethod
-    def _file_exists(cls, v: Path | None) -> Path | None:
-        if v is not None and not v.is_file():
-            raise ValueError(f"no file at {v}")
-        return v
 
 
 class StagesSettings(_Section):

@@ -68,13 +68,16 @@ class Run:
     def save(self, state: dict[str, Any]) -> None:
         self.saved = json.loads(json.dumps(state))  # what a store keeps: JSON
 
-    def attempt(self, *, in_doubt: bool = False) -> StageOutcome:
-        ctx = StageContext(
+    def context(self, *, in_doubt: bool = False) -> StageContext:
+        """One attempt's context, with the state committed so far."""
+        return StageContext(
             job=self.job, stage=Stage.CLASSIFY, attempt=1, in_doubt=in_doubt, cell=self.cell,
             settings=StageSettings(classify=self.config), artifacts=self.artifacts,
             _checkpoint=lambda: None, _progress=lambda f, m: None, _artifact=lambda ref: None,
             _save=self.save, saved=dict(self.saved))
-        return ClassifyStage().run(ctx)
+
+    def attempt(self, *, in_doubt: bool = False) -> StageOutcome:
+        return ClassifyStage().run(self.context(in_doubt=in_doubt))
 
 
 def test_a_sure_look_turns_the_wrist_through_every_view_and_names_the_garment() -> None:
@@ -192,11 +195,7 @@ class DiesAtHandOver(ClassifyStage):
 
 def test_a_restart_mid_regrasp_carries_on_from_what_the_grippers_show() -> None:
     run = Run(Scripted(UNSURE, SURE))
-    ctx = StageContext(
-        job=run.job, stage=Stage.CLASSIFY, attempt=1, in_doubt=False, cell=run.cell,
-        settings=StageSettings(classify=run.config), artifacts=run.artifacts,
-        _checkpoint=lambda: None, _progress=lambda f, m: None, _artifact=lambda ref: None,
-        _save=run.save, saved={})
+    ctx = run.context()
     with pytest.raises(Killed):  # after the left gripper closed on the lowest point
         DiesAtHandOver().run(ctx)
     assert run.world.log == [("left", "close")]
@@ -256,11 +255,7 @@ class DiesAtFirstView(ClassifyStage):
 
 def test_a_look_cut_off_mid_turn_turns_back_the_short_way_and_looks_again() -> None:
     run = Run(Scripted(SURE))
-    ctx = StageContext(
-        job=run.job, stage=Stage.CLASSIFY, attempt=1, in_doubt=False, cell=run.cell,
-        settings=StageSettings(classify=run.config), artifacts=run.artifacts,
-        _checkpoint=lambda: None, _progress=lambda f, m: None, _artifact=lambda ref: None,
-        _save=run.save, saved={})
+    ctx = run.context()
     with pytest.raises(Killed):
         DiesAtFirstView().run(ctx)
     right = run.world.arms["right"]
@@ -319,11 +314,7 @@ def _crash_regrasp_at(step: str) -> Run:
             raise Killed
 
         left.close_gripper = close_and_die  # type: ignore[method-assign]
-    ctx = StageContext(
-        job=run.job, stage=Stage.CLASSIFY, attempt=1, in_doubt=False, cell=run.cell,
-        settings=StageSettings(classify=run.config), artifacts=run.artifacts,
-        _checkpoint=lambda: None, _progress=lambda f, m: None, _artifact=lambda ref: None,
-        _save=run.save, saved={})
+    ctx = run.context()
     with pytest.raises(Killed):
         Dies().run(ctx)
     if step == "after_close":
