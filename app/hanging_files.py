@@ -14,7 +14,7 @@ forward), the tool's has z along the tool (down, for a garment hanging from it).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -24,8 +24,10 @@ from app.perception_files import read_json
 from domain.errors import InvalidInput, UnreadableFile, WeightsUnavailable
 from domain.frames import Intrinsics
 from domain.perception.data import read_shipped
-from domain.perception.garment_svm import GarmentSvm
 from domain.perception.hanging import HangingClassifier, HangingView
+
+if TYPE_CHECKING:  # scikit-learn takes a second or two to import: only an SVM needs it
+    from domain.perception.garment_svm import GarmentSvm
 
 POSES_FILE = "poses.json"
 SHIPPED_SVM = "garment_svm.json"
@@ -76,6 +78,8 @@ def read_hanging_views(folder: Path) -> list[HangingView]:
 
 def load_svm(path: Path | None) -> GarmentSvm:
     """The garment SVM in ``path`` (JSON of :meth:`GarmentSvm.to_json`), or the shipped one."""
+    from domain.perception.garment_svm import GarmentSvm
+
     if path is not None:
         return GarmentSvm.from_json(read_json(path))
     try:

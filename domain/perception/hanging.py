@@ -18,16 +18,18 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import torch
 
 from domain.errors import InvalidInput
 from domain.frames import DepthImage, Intrinsics, Transform
-from domain.perception.garment_svm import GarmentSvm
-from domain.perception.knn_net import KnnNet
 from domain.perception.tsdf import Box, DepthView, Points3, fuse, sample_cloud, surface_points
+
+if TYPE_CHECKING:  # torch and scikit-learn take 3 s to import: only what classifies needs them
+    from domain.perception.garment_svm import GarmentSvm
+    from domain.perception.knn_net import KnnNet
 
 GARMENT_IN_TOOL: Transform = np.diag([1.0, -1.0, -1.0, 1.0])
 """The garment's frame in the tool's: the same origin, z reversed (a half turn about x)."""
@@ -124,6 +126,8 @@ class HangingClassifier:
 
 def cloud_features(net: KnnNet, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """KnnNet's pooled features (B, 512) of ``clouds`` (B, N, 3), in inference mode."""
+    import torch
+
     clouds = np.asarray(clouds, dtype=np.float32)
     if clouds.ndim != 3 or clouds.shape[2] != 3:
         raise InvalidInput(f"clouds must be (B, N, 3), got {clouds.shape}")
