@@ -19,7 +19,9 @@ alone.
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import numpy.typing as npt
@@ -79,14 +81,29 @@ class GripTorsion:
         # (cloth, arm, link) → (the pinched vertices, their offsets (P, 3) in the hand's frame)
         self._held: dict[tuple[int, int, int], tuple[npt.NDArray[np.intp],
                                                      npt.NDArray[np.float64]]] = {}
+        self._suspended = False
 
     def forget(self) -> None:
         """Drop what it remembers (the scene was reset)."""
         self._held.clear()
 
+    @contextlib.contextmanager
+    def suspended(self) -> Iterator[None]:
+        """Turn nothing meanwhile, and take the hold afresh after: the set-up carrying a
+        garment up by its tool (measured: turned while it was being lifted, every T-shirt of
+        three seeds at 500 vertices blew up three times running; lifted first, none did)."""
+        self._suspended = True
+        try:
+            yield
+        finally:
+            self._suspended = False
+            self._held.clear()
+
     def after_step(self, cid: int, holders: dict[int, dict[tuple[int, int], list[int]]]
                    ) -> None:
         """``holders``: cloth body → (arm body, link) → the cloth's vertices anchored to it."""
+        if self._suspended:
+            return
         seen = set()
         for cloth, held_by in holders.items():
             if len(held_by) != 1:

@@ -253,13 +253,15 @@ class SimWorkspace(Workspace):
         begin = np.array([start[0], start[1], max(float(start[2]), 0.01)])
         dt = self.world.config.time_step_s
         steps = max(1, math.ceil(float(np.linalg.norm(target - begin)) / LIFT_SPEED_M_S / dt))
-        for k in range(1, steps + 1):
-            # Pointing down, the last joint's axis is vertical: turning it turns the garment
-            # in front of the hanging camera. (Pointing anywhere reached 8 cm higher, but
-            # the axis came out near horizontal, and the wrist only twisted the cloth.)
-            _teleport_tool(self.world, arm_name, tuple(begin + (target - begin) * k / steps),
-                           keep_fingers=True)
-            self.world.step()
+        with self.world.torsion.suspended():
+            for k in range(1, steps + 1):
+                # Pointing down, the last joint's axis is vertical: turning it turns the
+                # garment in front of the hanging camera. (Pointing anywhere reached 8 cm
+                # higher, but the axis came out near horizontal, and the wrist only twisted
+                # the cloth.)
+                _teleport_tool(self.world, arm_name,
+                               tuple(begin + (target - begin) * k / steps), keep_fingers=True)
+                self.world.step()
 
     def garment_shape(self, category: GarmentCategory, rng: np.random.Generator
                       ) -> tuple[Outline, ClothMesh]:
