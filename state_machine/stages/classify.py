@@ -42,7 +42,6 @@ import time
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from domain.errors import (
     FoldcellError,
@@ -99,12 +98,11 @@ class ClassificationUncertain(FoldcellError):
 @dataclasses.dataclass
 class _Look:
     """One look's result: the category, every category's probability, the lowest point of
-    the fused surface (world m), the cloud's picture and milliseconds per step."""
+    the fused surface (world m), the views and milliseconds per step."""
 
     category: str
     probabilities: dict[str, float]
     lowest: tuple[float, float, float]
-    picture: npt.NDArray[np.uint8]
     views: int
     timings_ms: dict[str, float]
 
@@ -162,33 +160,26 @@ class ClassifyStage:
             state["reference"] = ctx.cell.arm(holder).state().tcp.as_list()
             ctx.save(state)
         looks: list[dict[str, Any]] = list(state.get("looks", []))
-        looks_wanted = 1 + int(bool(state.get("regrasped")))
-        while len(looks) < looks_wanted:
-            look = self._look(ctx, config, classifier, holder, state, n=len(looks) + 1)
-            looks.append(look.record())
+        regrasped = bool(state.get("regrasped"))
+        while len(looks) < 1 + int(regrasped):  # one look, and one more after the regrasp
+            looks.append(self._look(ctx, config, classifier, holder, state,
+                                    n=len(looks) + 1).record())
             state["looks"] = looks
             ctx.save(state)
         last = looks[-1]
         if last["confidence"] >= config.min_confidence:
+            when = "after the regrasp" if regrasped else f"look {len(looks)}"
             return StageOutcome.success(
-                f"a {last['category']} ({last['confidence']:.0%} sure, look {len(looks)})")
-        if state.get("regrasped") or not config.regrasp:
+                f"a {last['category']} ({last['confidence']:.0%} sure, {when})")
+        if regrasped or not config.regrasp:
+            after = ("the regrasp of its lowest point" if regrasped
+                     else f"{len(looks)} look(s)")
             raise ClassificationUncertain(
-                f"the garment is still unsure after {len(looks)} look(s): "
-                f"{last['category']} at {last['confidence']:.0%}, under the "
-                f"{config.min_confidence:.0%} asked (stages.classify.min_confidence)")
-        holder = self._regrasp(ctx, state, holder, tuple(last["lowest"]))
-        look = self._look(ctx, config, classifier, holder, state, n=len(looks) + 1)
-        looks.append(look.record())
-        state["looks"] = looks
-        ctx.save(state)
-        if look.confidence >= config.min_confidence:
-            return StageOutcome.success(
-                f"a {look.category} ({look.confidence:.0%} sure, after the regrasp)")
-        raise ClassificationUncertain(
-            f"the garment is still unsure after the regrasp of its lowest point: "
-            f"{look.category} at {look.confidence:.0%}, under the {config.min_confidence:.0%} "
-            "asked (stages.classify.min_confidence)")
+                f"the garment is still unsure after {after}: {last['category']} at "
+                f"{last['confidence']:.0%}, under the {config.min_confidence:.0%} asked "
+                "(stages.classify.min_confidence)")
+        self._regrasp(ctx, state, holder, tuple(last["lowest"]))
+        return self._run(ctx, config, classifier, state)  # the second look, by the new holder
 
     def _resume(self, ctx: StageContext, state: dict[str, Any]) -> str:
         """Who holds the garment now, read from the grippers; a regrasp cut off is carried
@@ -277,10 +268,10 @@ class ClassifyStage:
         world = seen.surface @ garment_to_world[:3, :3].T + garment_to_world[:3, 3]
         low = world[np.argsort(world[:, 2])[:LOWEST_POINTS]]
         lowest = tuple(float(v) for v in np.median(low, axis=0))
-        look = _Look(category, probabilities, (lowest[0], lowest[1], lowest[2]),
-                     draw_cloud(seen.surface, f"look {n}: {category} "
-                                f"{probabilities[category]:.0%}"), len(views), timings)
-        ctx.store_artifact(f"look-{n}-cloud.png", encode_png(look.picture), "image/png")
+        look = _Look(category, probabilities, (lowest[0], lowest[1], lowest[2]), len(views),
+                     timings)
+        picture = draw_cloud(seen.surface, f"look {n}: {category} {look.confidence:.0%}")
+        ctx.store_artifact(f"look-{n}-cloud.png", encode_png(picture), "image/png")
         ctx.store_artifact(f"look-{n}.json", json.dumps(look.record(), indent=1).encode(),
                            "application/json")
         return look
@@ -325,7 +316,7 @@ class ClassifyStage:
     # -- the regrasp of the lowest point ------------------------------------------------------
 
     def _regrasp(self, ctx: StageContext, state: dict[str, Any], holder: str,
-                 lowest: tuple[float, ...]) -> str:
+                 lowest: tuple[float, ...]) -> None:
         """The free arm takes the lowest point; the holder lets go and gets out of the way;
         the new holder carries the garment up where the first one held it (thesis §4.3)."""
         free = [n for n in sorted(ctx.cell.arms) if n != holder]
@@ -350,7 +341,6 @@ class ClassifyStage:
         state["regrasp"]["held"] = True
         ctx.save(state)
         self._hand_over(ctx, state, holder, new)
-        return new
 
     def _abandon_regrasp(self, ctx: StageContext, state: dict[str, Any], arm: str) -> None:
         """``arm``, open, backs out the way it came in and goes back to rest; the look that
