@@ -38,11 +38,14 @@ def knn_search(points: Tensor, columns: int | None = KNN_COLUMNS) -> Tensor:
     """The index matrix K of ``points`` (B, N, 3) -> (B, N, min(columns, N)): each row of the
     squared-distance matrix (thesis eq. 6.1, its norms from P∘P and its dot products from
     PPᵀ, eqs. 6.2–6.3) sorted once, ascending (§6.2), its first ``columns`` kept (all of
-    them for ``None``). Each point is its own nearest neighbour: the diagonal is set below
-    every distance, since rounding could leave a duplicate point's distance under it.
+    them for ``None``). Each point is its own nearest neighbour, and equal distances are in
+    the order of the points' indices.
 
-    In numpy: its partition of each row, then a sort of the part kept, took 10 ms of a
-    1024-point cloud's 26 in torch's ``topk`` (measured on this machine's CPU); K carries no
+    Each row is sorted as int64 keys, the distance's float32 bits above the column index:
+    for a distance ≥ 0 the bits order as the distance does, so a partition and a sort of
+    plain integers (numpy's vectorised ones) give the order that an argsort would, with no
+    gather of distances between them: 4 ms of a 1024-point cloud's knn against 10 with
+    ``argpartition`` and ``argsort`` (measured on this machine's CPU). K carries no
     gradient."""
     p = points.detach().cpu().numpy().astype(np.float32, copy=False)
     sq = (p * p).sum(-1)
@@ -53,16 +56,22 @@ def knn_search(points: Tensor, columns: int | None = KNN_COLUMNS) -> Tensor:
     d *= -2.0
     d += sq[:, :, None]
     d += sq[:, None, :]
+    # Rounding can leave a distance just under 0: it is 0. The bits of every distance move
+    # up by one, so the diagonal alone has key bits 0 and each point comes first in its
+    # row, even beside a duplicate of itself.
+    np.maximum(d, 0.0, out=d)
     n = d.shape[-1]
+    keys = d.view(np.int32).astype(np.int64)
+    keys += 1
     diagonal = np.arange(n)
-    d[:, diagonal, diagonal] = -1.0
-    if columns is None or columns >= n:
-        order = np.argsort(d, axis=-1, kind="stable")
-    else:
-        part = np.argpartition(d, columns - 1, axis=-1)[..., :columns]
-        nearest = np.argsort(np.take_along_axis(d, part, axis=-1), axis=-1, kind="stable")
-        order = np.take_along_axis(part, nearest, axis=-1)
-    return torch.from_numpy(order.astype(np.int64, copy=False))
+    keys[:, diagonal, diagonal] = 0
+    keys <<= 32
+    keys |= diagonal
+    if columns is not None and columns < n:
+        keys = np.partition(keys, columns - 1, axis=-1)[..., :columns]
+    keys.sort(axis=-1)
+    keys &= 0xFFFFFFFF
+    return torch.from_numpy(keys)
 
 
 def subsample_knn(knn: Tensor, keep: Tensor) -> Tensor:
@@ -80,11 +89,15 @@ def subsample_knn(knn: Tensor, keep: Tensor) -> Tensor:
     position.scatter_(1, keep, torch.arange(n, dtype=knn.dtype, device=knn.device).expand(b, n))
     rows = knn.gather(1, keep[:, :, None].expand(b, n, width))
     mapped = position.gather(1, rows.clamp(min=0).reshape(b, -1)).reshape(b, n, width)
-    mapped[rows < 0] = -1  # the padding of a K subsampled before stays padding
-    valid = mapped >= 0
-    # A stable sort on "dropped" moves the kept entries to the front, in their order.
-    order = (~valid).to(torch.uint8).argsort(dim=-1, stable=True)
-    return mapped.gather(-1, order)[:, :, :int(valid.sum(-1).max())]
+    valid = (mapped >= 0) & (rows >= 0)  # the padding of a K subsampled before stays padding
+    # Each kept entry moves to its rank among the row's kept ones, the dropped ones to a
+    # spare last column: a running count, where a sort on "dropped" took a third of a
+    # cloud's inference (measured).
+    counts = valid.sum(-1)
+    target = torch.where(valid, valid.cumsum(-1) - 1, width)
+    out = torch.full((b, n, width + 1), -1, dtype=knn.dtype, device=knn.device)
+    out.scatter_(-1, target, mapped)
+    return out[:, :, :int(counts.max())]
 
 
 def gather_neighbours(x: Tensor, knn: Tensor, k: int) -> Tensor:
