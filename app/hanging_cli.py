@@ -58,7 +58,15 @@ def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None,
 
     try:
         samples, features, failed, per_sequence_s = _features(dataset, weights)
-        result = evaluate_hanging(samples, features)
+        with Progress(console=err_console, transient=True) as bar:
+            tasks: dict[str, Any] = {}
+
+            def step(setting: str, done: int, total: int) -> None:
+                if setting not in tasks:
+                    tasks[setting] = bar.add_task(f"leaving items out: {setting}", total=total)
+                bar.update(tasks[setting], completed=done)
+
+            result = evaluate_hanging(samples, features, step)
     except Exception as exc:
         raise _fail(exc) from None
     result = {**result, "sequences": len(samples), "not_fused": failed,

@@ -91,23 +91,39 @@ def sample_features(samples: Sequence[HangingSample], net: KnnNet, seed: int = 0
 
 
 def leave_one_item_out(features: npt.NDArray[np.float32], labels: Sequence[str],
-                       items: Sequence[str]) -> tuple[list[str], dict[str, float]]:
+                       items: Sequence[str], progress: Progress | None = None,
+                       jobs: int = -1) -> tuple[list[str], dict[str, float]]:
     """Each sequence's predicted category, from the SVM trained on the other items (C by
-    leave-one-item-out on those), and the C chosen for each left-out item."""
+    leave-one-item-out on those), and the C chosen for each left-out item. The left-out
+    items run ``jobs`` at a time (all the cores for -1): each is a whole nested
+    cross-validation, 29 x 9 x 5 SVMs for 30 items."""
+    from joblib import Parallel, delayed
+
     labels_a, items_a = np.asarray(labels), np.asarray(items)
     if len(np.unique(items_a)) < 3:
         raise InvalidInput("leaving one item out needs 3 items or more (the SVM's C is itself "
                            "chosen by leaving one of the rest out)")
+    held_out = list(np.unique(items_a))
+    for item in held_out:
+        if len(np.unique(labels_a[items_a != item])) < 2:
+            raise InvalidInput("the items left to train on hold a single category")
     predicted = np.empty(len(labels_a), dtype=object)
     chosen: dict[str, float] = {}
-    for item in np.unique(items_a):
-        test = items_a == item
-        if len(np.unique(labels_a[~test])) < 2:
-            raise InvalidInput("the items left to train on hold a single category")
-        svm, _ = fit_svm(features[~test], labels_a[~test], items_a[~test])
-        predicted[test] = svm.predict(features[test])
-        chosen[str(item)] = svm.c
+    runs = Parallel(n_jobs=jobs, return_as="generator")(
+        delayed(_held_out_item)(features, labels_a, items_a, item) for item in held_out)
+    for done, (item, guesses, c) in enumerate(runs, 1):
+        predicted[items_a == item] = guesses
+        chosen[str(item)] = c
+        if progress is not None:
+            progress(done, len(held_out))
     return [str(p) for p in predicted], chosen
+
+
+def _held_out_item(features: npt.NDArray[np.float32], labels: npt.NDArray[Any],
+                   items: npt.NDArray[Any], item: Any) -> tuple[Any, list[str], float]:
+    test = items == item
+    svm, _ = fit_svm(features[~test], labels[~test], items[~test])
+    return item, svm.predict(features[test]), svm.c
 
 
 def report(labels: Sequence[str], predicted: Sequence[str], classes: Sequence[str]
@@ -126,9 +142,11 @@ def report(labels: Sequence[str], predicted: Sequence[str], classes: Sequence[st
             "confusion": confusion.tolist()}
 
 
-def evaluate_hanging(samples: Sequence[HangingSample], features: npt.NDArray[np.float32]
+def evaluate_hanging(samples: Sequence[HangingSample], features: npt.NDArray[np.float32],
+                     progress: Callable[[str, int, int], None] | None = None
                      ) -> dict[str, Any]:
-    """Tables 6.1-6.3: leave-one-item-out for random grasps, the lowest point, and both."""
+    """Tables 6.1-6.3: leave-one-item-out for random grasps, the lowest point, and both.
+    ``progress(setting, items done, items)``."""
     ok = np.asarray(np.isfinite(features).all(axis=1), dtype=bool)
     classes = sorted({s.category for s in samples})
     out: dict[str, Any] = {}
@@ -139,7 +157,9 @@ def evaluate_hanging(samples: Sequence[HangingSample], features: npt.NDArray[np.
             continue
         labels = [samples[i].category for i in pick]
         items = [samples[i].item for i in pick]
-        predicted, chosen = leave_one_item_out(features[pick], labels, items)
+        step = None if progress is None else \
+            (lambda done, total, setting=setting: progress(setting, done, total))
+        predicted, chosen = leave_one_item_out(features[pick], labels, items, step)
         out[setting] = {**report(labels, predicted, classes), "items": len(set(items)),
                         "C": sorted(set(chosen.values()))}
     return out

@@ -2,6 +2,12 @@
 §6.7): one-against-all binary SVMs (eq. 6.9), C chosen by cross-validation on the training
 set, here leaving one garment item out at a time (issue 9), as the thesis evaluated.
 
+Each binary SVM is eq. 6.9 as written, the hinge loss with an unregularised β0, solved by
+LIBSVM (scikit-learn's ``SVC``), as the thesis did, on the linear kernel GGᵀ of the
+standardised features, computed once for every C and every fold. (liblinear's ``LinearSVC``
+solves another problem, the squared hinge with β0 regularised, and took 3-30 s a fit at
+C ≥ 1 against LIBSVM's 0.4 s for all five classes, measured on 1150 features.)
+
     svm, scores = fit_svm(features, labels, items)       # features (M, 512), items (M,)
     probabilities = svm.probabilities(features[:1])      # (1, classes)
 
@@ -16,10 +22,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sklearn.model_selection import LeaveOneGroupOut, cross_val_score
-from sklearn.pipeline import make_pipeline
-from sklearn.preprocessing import StandardScaler
-from sklearn.svm import LinearSVC
+from sklearn.svm import SVC
 
 from domain.errors import InvalidInput
 
@@ -79,39 +82,74 @@ class GarmentSvm:
         return svm
 
 
-def cross_validate(features: Features, labels: npt.NDArray[Any], items: npt.NDArray[Any],
+def cross_validate(features: npt.NDArray[Any], labels: npt.NDArray[Any], items: npt.NDArray[Any],
                    grid: tuple[float, ...] = C_GRID) -> dict[float, float]:
     """The leave-one-item-out accuracy of each C in ``grid``: every garment item's sequences
-    are classified by the SVM trained on the other items'."""
+    are classified by the SVMs trained on the other items'. The features are standardised
+    once, over all of ``features`` (no label enters the scaling)."""
+    labels, items = np.asarray(labels), np.asarray(items)
     if len(np.unique(items)) < 2:
         raise InvalidInput("leave-one-item-out needs at least two items")
-    return {c: float(cross_val_score(_pipeline(c), features, labels, groups=items,
-                                     cv=LeaveOneGroupOut(), n_jobs=1).mean())
-            for c in grid}
+    g = _standardised(np.asarray(features, dtype=np.float64))[0]
+    gram = g @ g.T
+    correct = dict.fromkeys(grid, 0)
+    for item in np.unique(items):
+        test = items == item
+        train = ~test
+        classes = np.unique(labels[train])
+        fit, held_out = gram[np.ix_(train, train)], gram[np.ix_(test, train)]
+        for c in grid:
+            planes = [_binary(fit, labels[train] == k, c) for k in classes]
+            decision = np.stack([held_out @ a + b for a, b in planes], 1)
+            correct[c] += int((classes[decision.argmax(1)] == labels[test]).sum())
+    return {c: correct[c] / len(labels) for c in grid}
 
 
 def fit_svm(features: Features, labels: npt.NDArray[Any], items: npt.NDArray[Any],
             grid: tuple[float, ...] = C_GRID) -> tuple[GarmentSvm, dict[float, float]]:
-    """The SVM of the C with the best leave-one-item-out accuracy (the smaller C on a tie),
+    """The SVMs of the C with the best leave-one-item-out accuracy (the smaller C on a tie),
     trained on all of ``features``; and each C's accuracy."""
-    features = np.asarray(features, dtype=np.float64)
-    if features.ndim != 2 or len(features) != len(labels) or len(labels) != len(items):
-        raise InvalidInput(f"features (M, d) with M labels and items, got {features.shape}, "
+    f64 = np.asarray(features, dtype=np.float64)
+    labels, items = np.asarray(labels), np.asarray(items)
+    if f64.ndim != 2 or len(f64) != len(labels) or len(labels) != len(items):
+        raise InvalidInput(f"features (M, d) with M labels and items, got {f64.shape}, "
                            f"{len(labels)} and {len(items)}")
-    scores = cross_validate(features, labels, items, grid)
+    if len(np.unique(labels)) < 2:
+        raise InvalidInput("an SVM needs two categories or more to tell apart")
+    scores = cross_validate(f64, labels, items, grid)
     best = max(grid, key=lambda c: (scores[c], -c))
-    model = _pipeline(best).fit(features, labels)
-    scaler, svc = model[0], model[1]
-    beta, beta0 = svc.coef_, svc.intercept_
-    if len(svc.classes_) == 2:  # sklearn keeps one plane for two classes: make it two
-        beta, beta0 = np.vstack([-beta, beta]), np.concatenate([-beta0, beta0])
-    scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
-    return GarmentSvm(tuple(str(c) for c in svc.classes_), scaler.mean_.astype(float),
-                      scale.astype(float), beta.astype(float), beta0.astype(float),
-                      best), scores
+    g, mean, scale = _standardised(f64)
+    gram = g @ g.T
+    classes = np.unique(labels)
+    beta, beta0 = [], []
+    for k in classes:
+        dual, b = _binary(gram, labels == k, best)
+        beta.append(dual @ g)  # β = Σ_j α_j y_j g_j, the kernel being linear
+        beta0.append(b)
+    return GarmentSvm(tuple(str(c) for c in classes), mean, scale, np.stack(beta),
+                      np.asarray(beta0, dtype=float), best), scores
 
 
-def _pipeline(c: float) -> Any:
+def _standardised(features: npt.NDArray[np.float64]
+                  ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
+                             npt.NDArray[np.float64]]:
     # Standardised features: LIBSVM's authors advise scaling, and the pooled maxima of
     # different kernels differ in range by orders of magnitude. (The thesis does not say.)
-    return make_pipeline(StandardScaler(), LinearSVC(C=c, max_iter=20_000))
+    mean = features.mean(axis=0)
+    std = features.std(axis=0)
+    scale = np.where(std > 0, std, 1.0)
+    return (features - mean) / scale, mean, scale
+
+
+def _binary(gram: npt.NDArray[np.float64], positive: npt.NDArray[np.bool_], c: float
+            ) -> tuple[npt.NDArray[np.float64], float]:
+    """Eq. 6.9 for one class against the rest on the kernel ``gram`` (M, M): the weights
+    α_j y_j of every training sample (M,) and β0; the decision is ``K(g, G) @ weights + β0``."""
+    y = np.where(positive, 1, -1)
+    if np.all(y == y[0]):  # a class with all samples or none: its decision is constant
+        return np.zeros(len(y)), float(y[0])
+    svc = SVC(C=c, kernel="precomputed").fit(gram, y)
+    weights = np.zeros(len(y))
+    weights[svc.support_] = svc.dual_coef_[0]
+    # With labels (-1, 1), LIBSVM's decision is positive for the second, +1.
+    return weights, float(svc.intercept_[0])

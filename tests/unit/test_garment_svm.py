@@ -57,3 +57,14 @@ def test_bad_input_is_refused() -> None:
         fit_svm(f[:-1], y, items)
     with pytest.raises(InvalidInput):
         GarmentSvm.from_json({"classes": ["a"], "mean": [0.0]})
+
+
+def test_each_class_plane_is_libsvms_solution_of_eq_6_9() -> None:
+    from sklearn.svm import SVC
+
+    f, y, items = garments()
+    svm, _ = fit_svm(f, y, items)
+    g = (f - svm.mean) / svm.scale
+    for k, name in enumerate(svm.classes):
+        reference = SVC(C=svm.c, kernel="linear").fit(g, np.where(y == name, 1, -1))
+        assert np.allclose(svm.decision(f)[:, k], reference.decision_function(g), atol=1e-6)
