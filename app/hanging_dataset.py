@@ -103,19 +103,17 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
             try:
                 cell.workspace.hang(seq.category, np.random.default_rng(seq.seed),
                                     by_lowest=seq.grasp == "lowest", item=seq.item)
-            except InvalidInput as exc:  # it blew up each time it was lifted
+                # What the garment hangs by, as it came out: a lowest point out of reach
+                # laid flat leaves it hanging by the random point (see SimWorkspace.hang).
+                lowest = cell.truth.held_by_lowest_point()
+                written.append(hanging_sample(
+                    cell, out / seq.name, seq.seed, wrist_step_deg,
+                    extra={"item": seq.item_id, "sequence": seq.index,
+                           "grasp": "lowest" if lowest else "random",
+                           "grasp_asked": seq.grasp}))
+            except InvalidInput as exc:  # it blew up each time it was lifted, or turned
                 with (out / FAILED_FILE).open("a") as log:
                     log.write(json.dumps({"name": seq.name, "reason": exc.message}) + "\n")
-                if progress is not None:
-                    progress(done, len(todo))
-                continue
-            # What the garment hangs by, as it came out: a lowest point out of reach laid
-            # flat leaves it hanging by the random point (see SimWorkspace.hang).
-            lowest = cell.truth.held_by_lowest_point()
-            written.append(hanging_sample(
-                cell, out / seq.name, seq.seed, wrist_step_deg,
-                extra={"item": seq.item_id, "sequence": seq.index,
-                       "grasp": "lowest" if lowest else "random", "grasp_asked": seq.grasp}))
             if progress is not None:
                 progress(done, len(todo))
     return written

@@ -155,7 +155,27 @@ def hanging_sample(cell: SimCell, stem: Path, seed: int, step_deg: float,
                          "px": list(project(frame, point)),
                          "lowest_point": cell.truth.held_by_lowest_point()},
                 views=_wrist_views(cell, arm, stem, step_deg), **(extra or {}))
+    _check_intact(cell, point)
     return _write_json(stem, meta)
+
+
+BLOWN_UP_STRETCH = 2.0
+"""A garment with a vertex farther from its grip than this many times its outline's widest
+span has blown up (the simulated cloth stretches a garment hung by a point by up to 1.4
+times)."""
+
+
+def _check_intact(cell: SimCell, grip: npt.NDArray[np.float64]) -> None:
+    """Refuse a sequence whose cloth blew up while the wrist turned it (seen: a pair of
+    pants dragged over the table's edge as it was lifted)."""
+    garment = cell.workspace.garments[0]
+    vertices = garment.vertices(cell.world)
+    polygon = np.asarray(garment.outline.polygon, dtype=np.float64)
+    span = float(np.linalg.norm(polygon.max(axis=0) - polygon.min(axis=0)))
+    if not np.isfinite(vertices).all() or \
+            float(np.linalg.norm(vertices - grip, axis=1).max()) > BLOWN_UP_STRETCH * span:
+        raise InvalidInput(f"the simulated {garment.category.value} blew up while the wrist "
+                           "turned it")
 
 
 def _wrist_views(cell: SimCell, arm: str, stem: Path, step_deg: float) -> str:

@@ -60,9 +60,13 @@ WRIST_SPEED_RAD_S = 1.0
 """How fast the wrist turns. At full motor speed the jerk at each step set the garment
 swinging for seconds; at 1 rad/s a towel's vertices stayed within 1-3 cm RMS of where they
 hang in the hand's frame from view to view (0.5 rad/s did no better)."""
-# It sees from 6 cm to 1.24 m above the table at the hanging point (half-height 0.59 m).
-HANGING_CAMERA_DISTANCE_M = 1.4
-HANGING_CAMERA_HEIGHT_M = 0.65
+# Behind the hanging point, looking at it over the arms' bases towards the table (in front,
+# over the table, its edge hid all of a garment below its top). Its half-height of view is
+# 0.42 of the distance: it sees the whole of the classification's box in every view (the
+# box's cone at the top, its 45 cm radius down to 1.65 m under the tool, 50 cm under the
+# table's top), so that no part of a garment is fused from some views only.
+HANGING_CAMERA_DISTANCE_M = 2.2
+HANGING_CAMERA_HEIGHT_M = 0.23
 # The wrist cameras sit on the hand, 8 cm behind the fingertips' plane and 6 cm off the
 # tool axis, looking along it (as CloPeMa's Xtions were fixed to the grippers, thesis §4.1).
 WRIST_OFFSET = np.array([[1, 0, 0, 0.06], [0, 1, 0, 0.0], [0, 0, 1, -0.02], [0, 0, 0, 1.0]])
@@ -110,7 +114,7 @@ class SimCell:
         cid = self.world.cid
         top = look_at((0.0, 0.0, TOP_CAMERA_HEIGHT_M), (0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0))
         hang_target = (HANG_POINT[0], HANG_POINT[1], HANGING_CAMERA_HEIGHT_M)
-        hanging = look_at((HANG_POINT[0], HANG_POINT[1] + HANGING_CAMERA_DISTANCE_M,
+        hanging = look_at((HANG_POINT[0], HANG_POINT[1] - HANGING_CAMERA_DISTANCE_M,
                            HANGING_CAMERA_HEIGHT_M), hang_target)
         alive = self._alive
         self.cameras["top"] = SimCamera(cid, "top", top, seed=self.config.seed, light=light,

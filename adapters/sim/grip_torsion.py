@@ -28,7 +28,8 @@ import numpy.typing as npt
 import pybullet as p
 
 TABLE_CONTACT_M = 0.015
-"""A vertex this high above the table top or lower lies on it, and friction holds it."""
+"""A vertex over the table this high above its top or lower lies on it, and friction holds
+it; one beyond the table's edge hangs free at any height."""
 HANGING_FRACTION = 0.6
 """The fraction of a garment's vertices that must hang free for the hand to turn it: a big
 towel hung by a corner from 1.125 m rests a third of itself on the table and still turns;
@@ -45,11 +46,23 @@ Panda finger pad on a fold of cloth)."""
 PINCH_MIN_VERTICES = 7
 """The fewest vertices taken as pinched: the grip's and its nearest six."""
 
+def off_table(vertices: npt.NDArray[np.float64], table_half_m: tuple[float, float]
+              ) -> npt.NDArray[np.bool_]:
+    """Which of ``vertices`` (V, 3) m hang free: above the table's top by more than
+    :data:`TABLE_CONTACT_M`, or beyond its edge (the table's top is z = 0, centred on the
+    origin, ``table_half_m`` its half-sizes in x and y)."""
+    over = (np.abs(vertices[:, 0]) <= table_half_m[0]) & \
+        (np.abs(vertices[:, 1]) <= table_half_m[1])
+    out: npt.NDArray[np.bool_] = ~over | (vertices[:, 2] > TABLE_CONTACT_M)
+    return out
+
+
 def turned_vertices(vertices: npt.NDArray[np.float64], centre: npt.NDArray[np.float64],
-                    angle: float) -> npt.NDArray[np.float64]:
+                    angle: float, table_half_m: tuple[float, float] = (math.inf, math.inf)
+                    ) -> npt.NDArray[np.float64]:
     """``vertices`` (V, 3) m, those off the table turned by ``angle`` (rad) about the vertical
     through ``centre`` (3,); the rest as they are."""
-    free = vertices[:, 2] > TABLE_CONTACT_M
+    free = off_table(vertices, table_half_m)
     c, s = math.cos(angle), math.sin(angle)
     xy = vertices[free, :2] - centre[:2]
     out = vertices.copy()
@@ -77,7 +90,8 @@ class GripTorsion:
     whatever those vertices have turned away from where the hand holds them: the hand's
     own turn (the wrist), and the spin that a point anchor lets through."""
 
-    def __init__(self) -> None:
+    def __init__(self, table_half_m: tuple[float, float] = (math.inf, math.inf)) -> None:
+        self.table_half_m = table_half_m
         # (cloth, arm, link) → (the pinched vertices, their offsets (P, 3) in the hand's frame)
         self._held: dict[tuple[int, int, int], tuple[npt.NDArray[np.intp],
                                                      npt.NDArray[np.float64]]] = {}
@@ -113,7 +127,7 @@ class GripTorsion:
             _, verts = p.getMeshData(cloth, -1, flags=p.MESH_DATA_SIMULATION_MESH,
                                      physicsClientId=cid)
             vertices = np.asarray(verts, dtype=np.float64)
-            free = float(np.mean(vertices[:, 2] > TABLE_CONTACT_M))
+            free = float(np.mean(off_table(vertices, self.table_half_m)))
             if free < (RELEASE_FRACTION if key in self._held else HANGING_FRACTION):
                 continue
             seen.add(key)
@@ -134,7 +148,7 @@ class GripTorsion:
             error = patch_turn((vertices[near] - centre)[:, :2], want)
             if abs(error) < 1e-6:
                 continue
-            turned = turned_vertices(vertices, centre, error)
+            turned = turned_vertices(vertices, centre, error, self.table_half_m)
             p.resetMeshData(cloth, vertices=turned.tolist(), physicsClientId=cid)
         for key in set(self._held) - seen:
             del self._held[key]

@@ -47,13 +47,16 @@ if TYPE_CHECKING:
 
 SETTLE_STEPS = 240
 TABLE_MARGIN_M = 0.03
-HANG_HEIGHT_M = 1.125
-"""The tool height a garment hangs from: 2.5 cm under the highest that both arms reach over
-the hanging point with the tool pointing down, so that the last joint turns the garment about
-the vertical (thesis §6.1)."""
-HANG_POINT = (0.0, -0.35)
-"""Where, above the table, garments hang for classification: nearer the arms' bases than the
-table's middle, where a tool pointing down reaches 8 cm higher (1.15 against 1.07 m)."""
+HANG_HEIGHT_M = 1.15
+"""The tool height a garment hangs from: 2 cm under the highest (1.17 m) that both arms reach
+over the hanging point with the tool pointing down and every joint within its limits, so
+that the last joint turns the garment about the vertical (thesis §6.1)."""
+HANG_POINT = (0.0, -1.0)
+"""Where garments hang for classification: beyond the table's near edge, 30 cm behind the
+arms' bases and 50 cm from the table, with nothing under it, so that a garment hangs free
+as in the thesis's data sets. (Over the table, at (0, -0.35) and 1.125 m, towels and pants
+a metre long lay a heap on it that did not turn with the wrist: three of six such items
+seen, and the heap was most of their fused cloud.)"""
 ITEM_SEED = 20269
 """Seeds the garment items (with the category and the item's number): items stay the same
 whatever scene seed they are laid out with."""

@@ -52,7 +52,7 @@ class SimWorld:
         self._anchors: dict[int, int] = {}  # anchor constraint → the cloth it holds
         # anchor constraint → (rigid body, link, cloth vertex), for those on an arm
         self._arm_anchors: dict[int, tuple[int, int, int]] = {}
-        self.torsion = GripTorsion()
+        self.torsion = GripTorsion((config.table_size_m[0] / 2, config.table_size_m[1] / 2))
         # Run with a cloth's body when a gripper lets go of it and nothing else holds it.
         self.let_go_hooks: list[Callable[[int], None]] = []
         self._assets: tempfile.TemporaryDirectory[str] | None = None

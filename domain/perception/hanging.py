@@ -34,10 +34,21 @@ if TYPE_CHECKING:  # torch and scikit-learn take 3 s to import: only what classi
 GARMENT_IN_TOOL: Transform = np.diag([1.0, -1.0, -1.0, 1.0])
 """The garment's frame in the tool's: the same origin, z reversed (a half turn about x)."""
 
-HANGING_BOX = Box(lo=(-0.45, -0.45, -1.1), hi=(0.45, 0.45, -0.02), radius=0.45)
+HANGING_BOX = Box(lo=(-0.45, -0.45, -1.65), hi=(0.45, 0.45, -0.02), radius=0.45,
+                  flare=(0.05, 1.0))
 """The depth kept (thesis §6.1: a cylinder below the gripper), in the garment's frame: from
-2 cm under the fingertips down to 2.5 cm over the table for a tool 1.125 m above it, 45 cm
-round (a shirt held by a sleeve's end spreads 70-80 cm)."""
+2 cm under the fingertips down to 1.65 m under them (a shirt held by a sleeve's end hangs
+about 1.4 m; the largest bath towel, by a corner, 1.8 m), 45 cm round (such a shirt
+spreads 70-80 cm), and narrowing to 5 cm round at its top (``Box.flare``): the simulated
+arms' elbows stand 30 cm beside the grip."""
+
+
+GAP_M = 0.03
+"""The gap across which a piece of the fused surface counts as part of the hanging garment
+(up to 3 cm, and more along a diagonal): the views of a swaying garment leave holes that
+wide."""
+GRIP_REACH_M = 0.15
+"""The garment hangs from the fingertips: its piece comes this near them."""
 
 
 @dataclass(frozen=True)
@@ -83,16 +94,44 @@ def garment_views(views: Sequence[HangingView]) -> list[DepthView]:
     return out
 
 
+def hanging_part(surface: Points3, gap_m: float = GAP_M) -> Points3:
+    """The points of ``surface`` (M, 3), garment frame, that hang from the grip: of the
+    pieces that gaps of about ``gap_m`` or more part, the largest that comes within
+    :data:`GRIP_REACH_M` of the frame's origin (the fingertips); the largest of all if none
+    does. What is left apart from it stood beside the garment, not on it: the remains of the
+    arms that the turning views did not carve away all round, bits of a swing, a crumb by
+    the fingers. (Ours: the thesis fused what its box held.)
+
+    The pieces are those of cubes of side ``gap_m`` holding points, 26-connected: two points
+    in cubes that do not touch are ``gap_m`` apart at least. (Cubes of one voxel grown by
+    the gap took 100-300 ms; these take a few.)"""
+    if len(surface) == 0:
+        return surface
+    from scipy import ndimage
+
+    cells = np.floor((surface - surface.min(axis=0)) / gap_m).astype(np.intp)
+    grid = np.zeros(tuple(cells.max(axis=0) + 1), dtype=bool)
+    grid[tuple(cells.T)] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    of_point = labels[tuple(cells.T)]
+    sizes = np.bincount(of_point)
+    near = np.unique(of_point[np.linalg.norm(surface, axis=1) <= GRIP_REACH_M])
+    pick = near[np.argmax(sizes[near])] if len(near) else int(np.argmax(sizes))
+    out: Points3 = surface[of_point == pick]
+    return out
+
+
 def fuse_hanging(views: Sequence[HangingView], rng: np.random.Generator,
                  box: Box = HANGING_BOX) -> HangingCloud:
-    """Fuse the views into a TSDF in the garment's frame, keep its zero crossings, and sample
-    the cloud KnnNet takes (thesis §6.1)."""
+    """Fuse the views into a TSDF in the garment's frame, keep its zero crossings that hang
+    from the grip (:func:`hanging_part`), and sample the cloud KnnNet takes (thesis
+    §6.1)."""
     if not views:
         raise InvalidInput("no views of the hanging garment")
     start = time.perf_counter()
     volume = fuse(garment_views(views), box)
     fused = time.perf_counter()
-    surface = surface_points(volume)
+    surface = hanging_part(surface_points(volume))
     extracted = time.perf_counter()
     cloud = sample_cloud(surface, rng)
     done = time.perf_counter()

@@ -51,17 +51,26 @@ class Box:
 
     For a garment turned by the wrist the cylinder is what works: the garment's frame turns
     with it, so a box's corners sweep through whatever stands still near the garment (the
-    other arm, the robot), and that would be fused as a ring around it."""
+    other arm, the robot), and that would be fused as a ring around it.
+
+    With ``flare`` (r0, slope), the cylinder narrows towards its top into a cone: at a depth
+    d under ``hi``'s z its radius is at most r0 + slope·d. Cloth hanging from a grip spreads
+    from it no faster than the corner of a towel does (slope 1, 45°), and the arms' elbows
+    stand beside the grip, inside the cylinder, where the cone is not. (Ours: the thesis's
+    views had no arm beside the garment.)"""
 
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
     radius: float | None = None
+    flare: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if not all(h > lo for lo, h in zip(self.lo, self.hi, strict=True)):
             raise InvalidInput(f"box {self.lo}..{self.hi} has no volume")
         if self.radius is not None and self.radius <= 0:
             raise InvalidInput(f"a cylinder of radius {self.radius} holds nothing")
+        if self.flare is not None and (self.flare[0] <= 0 or self.flare[1] < 0):
+            raise InvalidInput(f"a cone {self.flare} needs r0 > 0 and a slope ≥ 0")
 
     def holds(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """Which of ``points`` (P, 3) lie inside."""
@@ -71,6 +80,9 @@ class Box:
         inside &= (z >= self.lo[2]) & (z <= self.hi[2])
         if self.radius is not None:
             inside &= x * x + y * y <= self.radius**2
+        if self.flare is not None:
+            r = self.flare[0] + self.flare[1] * (self.hi[2] - z)
+            inside &= x * x + y * y <= r * r
         return inside
 
 

@@ -106,9 +106,10 @@ def test_a_spread_job_runs_over_zenoh_and_fits_what_the_in_process_cell_fits(
         assert what in log, what
 
 
-# Three moments, not four: each trial runs a whole job, and CI keeps under 30 minutes.
-@pytest.mark.parametrize(("trial", "freeze"), [(1, False), (3, False), (4, True)],
-                         ids=["killed-1", "killed-3", "frozen"])
+# Two moments: each trial runs a whole job (150-190 s), and CI keeps under 30 minutes;
+# ``scripts/fault_soak.py`` runs many, by hand.
+@pytest.mark.parametrize(("trial", "freeze"), [(1, False), (4, True)],
+                         ids=["killed-1", "frozen"])
 def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
     tmp_path: Path, trial: int, freeze: bool,
 ) -> None:

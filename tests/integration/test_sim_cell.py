@@ -27,6 +27,14 @@ def sim() -> Iterator[SimCell]:
         yield cell
 
 
+@pytest.fixture
+def hanging_sim() -> Iterator[SimCell]:
+    """The cell with the hanging data set's coarser cloth (``--mesh-vertices 300``): a step
+    costs a fifth of the default's, and hanging a garment is most of such a test."""
+    with SimCell(SimConfig(seed=7), mesh_vertices=300) as cell:
+        yield cell
+
+
 def test_the_same_seed_gives_identical_rgb_and_depth():
     frames = []
     for _ in range(2):
@@ -88,7 +96,8 @@ def test_a_hanging_garment_hangs_from_the_gripper_in_view_of_the_hanging_camera(
     assert 0 <= y < 480
 
 
-def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(sim):
+def test_a_garment_hung_by_its_lowest_point_is_held_where_it_hung_lowest(hanging_sim):
+    sim = hanging_sim
     rng_state = np.random.default_rng(13).bit_generator.state
     sim.workspace.hang(GarmentCategory.SHORTS, np.random.default_rng(13), by_lowest=False)
     verts = sim.workspace.garments[0].vertices(sim.world)
@@ -144,10 +153,12 @@ def test_the_real_tshirt_mesh_can_stand_in_for_sampled_tshirts():
         assert len(landmarks) == 10
 
 
-def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands_frame(sim):
+def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands_frame(
+        hanging_sim):
     """What the views of thesis §6.1 rest on: turned by the wrist, the held garment turns
     with the hand (a point anchor alone lets it spin), so that its views agree once put in
     the hand's frame."""
+    sim = hanging_sim
     sim.workspace.hang(GarmentCategory.TOWEL, np.random.default_rng(3), by_lowest=False)
     held = sim.truth.grasped_point()
     assert held is not None

@@ -39,7 +39,9 @@ def test_a_spread_sample_has_images_mask_and_landmarks_on_the_garment(settings, 
     assert np.array(meta["camera_to_world"]).shape == (4, 4)
 
 
-def test_a_hanging_sample_has_depth_views_around_the_wrist(settings, tmp_path):
+def test_a_hanging_sample_has_depth_views_around_the_wrist(tmp_path):
+    # The hanging data set's cloth (--mesh-vertices 300): a step costs a fifth of the default's.
+    settings = load_settings(None, environ={"FOLDCELL_SIM__MESH_VERTICES": "300"})
     [meta_path] = dataset(settings, Scenario.HANGING, 1, 2, tmp_path, garments=["towel"],
                           wrist_step_deg=110.0)
     meta = json.loads(meta_path.read_text())

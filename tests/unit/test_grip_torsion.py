@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from adapters.sim.grip_torsion import TABLE_CONTACT_M, patch_turn, turned_vertices
+from adapters.sim.grip_torsion import TABLE_CONTACT_M, off_table, patch_turn, turned_vertices
 
 
 def test_the_turn_of_a_patch_is_recovered_from_its_points():
@@ -29,3 +29,15 @@ def test_only_the_vertices_off_the_table_turn_about_the_vertical_through_the_gri
     np.testing.assert_allclose(out[1], vertices[1], atol=1e-12)
     np.testing.assert_array_equal(out[2], vertices[2])
     np.testing.assert_array_equal(vertices[0], [0.2, -0.3, 0.8])  # the input is left alone
+
+
+def test_below_the_tables_top_but_beyond_its_edge_a_vertex_hangs_free():
+    table_half = (0.8, 0.5)
+    vertices = np.array([[0.0, -1.0, -0.3],               # hanging past the near edge
+                         [0.0, 0.0, TABLE_CONTACT_M],      # lying on the table
+                         [0.0, -0.45, 0.2]])               # over the table, in the air
+    assert off_table(vertices, table_half).tolist() == [True, False, True]
+    out = turned_vertices(vertices, np.array([0.0, -1.0, 1.15]), math.pi, table_half)
+    np.testing.assert_allclose(out[0], vertices[0], atol=1e-12)  # right under the grip
+    np.testing.assert_array_equal(out[1], vertices[1])
+    np.testing.assert_allclose(out[2], [0.0, -1.55, 0.2], atol=1e-12)

@@ -37,3 +37,18 @@ def test_views_without_poses_or_depth_are_refused():
         HangingView(np.zeros((4, 4), np.float32), K, np.eye(4), np.full((4, 4), np.nan))
     with pytest.raises(InvalidInput, match="depth map"):
         HangingView(np.zeros(4, np.float32), K, np.eye(4), np.eye(4))
+
+
+def test_only_the_piece_hanging_from_the_grip_is_kept() -> None:
+    from domain.perception.hanging import hanging_part
+
+    rng = np.random.default_rng(0)
+    # A sheet hanging from the fingertips, 5 mm between its points.
+    u, w = np.meshgrid(np.arange(-0.1, 0.1, 0.005), np.arange(-0.6, -0.02, 0.005))
+    sheet = np.column_stack([u.ravel(), np.zeros(u.size), w.ravel()])
+    # What the turning views left of an arm beside it, and a crumb by the fingers.
+    arm = rng.uniform([0.3, -0.1, -1.0], [0.4, 0.1, -0.9], size=(300, 3))
+    crumb = np.array([[0.0, 0.09, -0.03], [0.005, 0.09, -0.03]])
+    kept = hanging_part(np.vstack([sheet, arm, crumb]))
+    assert len(kept) == len(sheet)
+    np.testing.assert_array_equal(kept, sheet)

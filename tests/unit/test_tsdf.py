@@ -92,6 +92,18 @@ def test_a_cylinder_keeps_only_what_lies_near_the_axis() -> None:
         Box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0), radius=0.0)
 
 
+def test_a_flared_cylinder_narrows_to_a_cone_at_its_top() -> None:
+    # What hangs from a grip spreads from it; what stands beside the grip is left out.
+    box = Box(lo=(-0.4, -0.4, -1.0), hi=(0.4, 0.4, 0.0), radius=0.4, flare=(0.05, 1.0))
+    points = np.array([[0.0, 0.0, -0.01],   # under the grip
+                       [0.3, 0.0, -0.05],   # an elbow beside it
+                       [0.3, 0.0, -0.5],    # cloth 30 cm out, half a metre down
+                       [0.45, 0.0, -0.9]])  # past the cylinder
+    assert box.holds(points).tolist() == [True, False, True, False]
+    with pytest.raises(InvalidInput):
+        Box(lo=(-1.0, -1.0, -1.0), hi=(1.0, 1.0, 0.0), flare=(0.0, 1.0))
+
+
 def test_the_sampled_cloud_is_centred_in_the_unit_ball() -> None:
     points = surface_points(fuse(views_around(12), BOX))
     cloud = sample_cloud(points + np.array([0.5, 0.0, -0.2]), np.random.default_rng(0))
