@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.hanging_eval import hanging_samples
 from app.hanging_files import read_hanging_views
+from domain.errors import PerceptionFailed
 from domain.perception.hanging import cloud_features, fuse_hanging
 from domain.perception.network_weights import shipped_knnnet
 
@@ -40,11 +41,16 @@ def main() -> None:
     rows: dict[str, list[float]] = {}
     samples = hanging_samples(args.dataset)[:args.count]
     views_per = []
+    not_fused = []
     for sample in samples:
         start = time.perf_counter()
         views = read_hanging_views(sample.views)
         read = time.perf_counter()
-        seen = fuse_hanging(views, np.random.default_rng(0))
+        try:
+            seen = fuse_hanging(views, np.random.default_rng(0))
+        except PerceptionFailed:  # a cloth that blew up while turned leaves nothing to fuse
+            not_fused.append(sample.name)
+            continue
         fused = time.perf_counter()
         cloud_features(net, seen.cloud[None])
         done = time.perf_counter()
@@ -53,13 +59,15 @@ def main() -> None:
                          ("KnnNet feature", (done - fused) * 1e3),
                          ("fusion + classification", (done - read) * 1e3)):
             rows.setdefault(name, []).append(ms)
-    table = Table(title=f"{len(samples)} hanging sequences of {statistics.median(views_per):.0f}"
+    table = Table(title=f"{len(views_per)} hanging sequences of {statistics.median(views_per):.0f}"
                         f" views, this machine's CPU (1 torch thread)")
     for col in ("step", "median ms", "worst ms"):
         table.add_column(col, justify="left" if col == "step" else "right")
     for name, values in rows.items():
         table.add_row(name, f"{statistics.median(values):.0f}", f"{max(values):.0f}")
     Console().print(table)
+    if not_fused:
+        Console().print(f"not fused (nothing seen in the box): {', '.join(not_fused)}")
 
 
 if __name__ == "__main__":
