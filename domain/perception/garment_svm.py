@@ -87,11 +87,14 @@ def cross_validate(features: npt.NDArray[Any], labels: npt.NDArray[Any], items: 
     """The leave-one-item-out accuracy of each C in ``grid``: every garment item's sequences
     are classified by the SVMs trained on the other items'. The features are standardised
     once, over all of ``features`` (no label enters the scaling)."""
-    labels, items = np.asarray(labels), np.asarray(items)
+    g = _standardised(np.asarray(features, dtype=np.float64))[0]
+    return _cross_validate(g @ g.T, np.asarray(labels), np.asarray(items), grid)
+
+
+def _cross_validate(gram: npt.NDArray[np.float64], labels: npt.NDArray[Any],
+                    items: npt.NDArray[Any], grid: tuple[float, ...]) -> dict[float, float]:
     if len(np.unique(items)) < 2:
         raise InvalidInput("leave-one-item-out needs at least two items")
-    g = _standardised(np.asarray(features, dtype=np.float64))[0]
-    gram = g @ g.T
     correct = dict.fromkeys(grid, 0)
     for item in np.unique(items):
         test = items == item
@@ -116,10 +119,10 @@ def fit_svm(features: Features, labels: npt.NDArray[Any], items: npt.NDArray[Any
                            f"{len(labels)} and {len(items)}")
     if len(np.unique(labels)) < 2:
         raise InvalidInput("an SVM needs two categories or more to tell apart")
-    scores = cross_validate(f64, labels, items, grid)
-    best = max(grid, key=lambda c: (scores[c], -c))
     g, mean, scale = _standardised(f64)
     gram = g @ g.T
+    scores = _cross_validate(gram, labels, items, grid)
+    best = max(grid, key=lambda c: (scores[c], -c))
     classes = np.unique(labels)
     beta, beta0 = [], []
     for k in classes:

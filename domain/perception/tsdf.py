@@ -37,6 +37,7 @@ TRUNCATION_VOXELS = 3.0
 """μ of the TSDF, in voxels: the band around the measured surface that a view updates."""
 CLOUD_POINTS = 1024
 CANDIDATE_VOXELS = 2
+"""How near a measured point (in voxels, along each axis) a voxel must be to be fused."""
 MIN_VIEWS = 2
 """A voxel is a candidate only near a point that this many views measured in it. What stood
 still while the garment turned (the arms' bases beside a hanging garment) sweeps through
@@ -44,7 +45,6 @@ the garment's frame, a view or so in each voxel, and would be carved away after 
 projections: with 2, a third fewer voxels and a quarter less time for a surface within a
 voxel of the same at 99.8-100 % of its points (four simulated sequences; 3 lost up to 4 %).
 (Ours: KinectFusion fuses every voxel of its volume.)"""
-"""How near a measured point (in voxels, along each axis) a voxel must be to be fused."""
 
 Points3 = npt.NDArray[np.float64]
 """(M, 3) metres in the garment's frame."""
@@ -137,8 +137,8 @@ def _fuse(views: Sequence[DepthView], box: Box, voxel_m: float,
     for view in views:
         ijk = np.rint((_camera_points(view, box) - lo) / voxel_m).astype(np.intp)
         ok = ((ijk >= 0) & (ijk < shape)).all(axis=1)
-        cells = np.unique(np.ravel_multi_index(tuple(ijk[ok].T), shape))
-        hits[cells] += 1
+        # Fancy-index += adds once per distinct cell: a view counts once in a voxel.
+        hits[np.ravel_multi_index(tuple(ijk[ok].T), shape)] += 1
     near = (hits >= MIN_VIEWS).reshape(shape)
     # The voxels within CANDIDATE_VOXELS (a cube) of some measured point: where a crossing
     # can be. The fused surface lies between the views' measured ones, which disagree by a
