@@ -16,22 +16,33 @@ Shapes (B clouds of N points, features of dimension d)::
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 from torch import Tensor, nn
 
 HASH_DIRECTION = (12.9898, 78.233, 37.719)
 """The direction of the coordinate hash that picks an evaluation subsample (see ``Subsample``)."""
 
 
-KNN_COLUMNS = 256
-"""The columns of K kept: the nearest quarter of a 1024-point cloud. After the two halvings a
-row keeps about a quarter of them (about 64 expected; the last block needs 12, and a row with
-fewer than 12 left is a chance below 1e-12): the full sort of the thesis costs a 1024-column
-sort per row, most of it for neighbours no block reads. (Departure, for speed on a CPU.)"""
+_LOW, _HIGH = (0, 1) if sys.byteorder == "little" else (1, 0)
+"""The int32 halves of an int64 key, in memory order."""
+_ONE_BLAS_THREAD = ThreadpoolController()
+"""OpenBLAS split K's small (N, 5) x (5, N) product over threads that waited on each other:
+16 ms against 0.3 on one (measured). A controller made once: ``threadpool_limits`` looks
+the libraries up again on every call (1-2 ms)."""
+
+KNN_COLUMNS = 128
+"""The columns of K kept: the nearest eighth of a 1024-point cloud. After the two halvings a
+row keeps about a quarter of them (32 expected; the last block needs 12, and over 300
+ModelNet10 test clouds the fewest left in a row was 13). Where a row is left with fewer
+than a block needs, that block's K is searched again on its points (:meth:`KnnNet.features`),
+so the network computes what it would with the full K of the thesis, whose 1024-column sort
+per row is mostly spent on neighbours that no block reads. (Departure, for speed on a CPU:
+a 128-column K takes half the time of a 256-column one, and a quarter of the full sort.)"""
 
 
 def knn_search(points: Tensor, columns: int | None = KNN_COLUMNS) -> Tensor:
@@ -44,34 +55,36 @@ def knn_search(points: Tensor, columns: int | None = KNN_COLUMNS) -> Tensor:
     Each row is sorted as int64 keys, the distance's float32 bits above the column index:
     for a distance ≥ 0 the bits order as the distance does, so a partition and a sort of
     plain integers (numpy's vectorised ones) give the order that an argsort would, with no
-    gather of distances between them: 4 ms of a 1024-point cloud's knn against 10 with
-    ``argpartition`` and ``argsort`` (measured on this machine's CPU). K carries no
-    gradient."""
+    gather of distances between them. The keys are written as their two 32-bit halves, with
+    no shift or mask over the (N, N) matrix. A 1024-point cloud took 5-6 ms, against 11-13
+    with ``argpartition`` and ``argsort``; ``torch.topk`` of 128 columns took 14 ms
+    (measured on this machine's CPU). K carries no gradient."""
     p = points.detach().cpu().numpy().astype(np.float32, copy=False)
-    sq = (p * p).sum(-1)
-    # One BLAS thread: OpenBLAS split this (N, 3) x (3, N) product over threads that
-    # waited on each other, 16 ms against 0.3 (measured).
-    with threadpool_limits(limits=1, user_api="blas"):
-        d = p @ np.ascontiguousarray(p.transpose(0, 2, 1))
-    d *= -2.0
-    d += sq[:, :, None]
-    d += sq[:, None, :]
-    # Rounding can leave a distance just under 0: it is 0. The bits of every distance move
-    # up by one, so the diagonal alone has key bits 0 and each point comes first in its
-    # row, even beside a duplicate of itself.
-    np.maximum(d, 0.0, out=d)
-    n = d.shape[-1]
-    keys = d.view(np.int32).astype(np.int64)
-    keys += 1
+    b, n, _ = p.shape
+    sq = (p * p).sum(-1, keepdims=True)
+    ones = np.ones_like(sq)
+    # |p_i|² + |p_j|² - 2 p_i·p_j as one product, [p, |p|², 1] by [-2p, 1, |p|²]ᵀ: one BLAS
+    # call and one pass over the (N, N) result, against three more passes for the sums.
+    left = np.concatenate([p, sq, ones], axis=-1)
+    right = np.ascontiguousarray(np.concatenate([-2.0 * p, ones, sq], axis=-1)
+                                 .transpose(0, 2, 1))
+    with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
+        d = np.matmul(left, right)  # into a contiguous array: BLAS's, twice as fast
+    keys = np.empty((b, n, n), dtype=np.int64)
+    halves = keys.view(np.int32).reshape(b, n, n, 2)
+    # Rounding can leave a distance just under 0: it is 0. Its bits are then ≥ 0, and the
+    # diagonal's are set to -1, so each point comes first in its row, even beside a
+    # duplicate of itself.
+    np.maximum(d, 0.0, out=halves[..., _HIGH].view(np.float32))
     diagonal = np.arange(n)
-    keys[:, diagonal, diagonal] = 0
-    keys <<= 32
-    keys |= diagonal
+    halves[:, diagonal, diagonal, _HIGH] = -1
+    halves[..., _LOW] = diagonal.astype(np.int32)
     if columns is not None and columns < n:
-        keys = np.partition(keys, columns - 1, axis=-1)[..., :columns]
+        keys.partition(columns - 1, axis=-1)
+        keys = keys[..., :columns].copy()
     keys.sort(axis=-1)
-    keys &= 0xFFFFFFFF
-    return torch.from_numpy(keys)
+    index = keys.view(np.int32).reshape(*keys.shape, 2)[..., _LOW].astype(np.int64)
+    return torch.from_numpy(index)
 
 
 def subsample_knn(knn: Tensor, keep: Tensor) -> Tensor:
@@ -100,13 +113,19 @@ def subsample_knn(knn: Tensor, keep: Tensor) -> Tensor:
     return out[:, :, :int(counts.max())]
 
 
+def holds_neighbours(knn: Tensor, k: int) -> bool:
+    """Whether every row of ``knn`` (B, N, T) lists at least k neighbours (no -1 padding
+    among its first k)."""
+    return knn.shape[2] >= k and not bool((knn[:, :, :k] < 0).any())
+
+
 def gather_neighbours(x: Tensor, knn: Tensor, k: int) -> Tensor:
     """The neighbourhood descriptors z_i of eq. 6.4: the features of each point's k nearest
     neighbours in distance order, concatenated. ``x`` (B, N, d), ``knn`` (B, N, N) ->
     (B, N, k·d)."""
     b, n, d = x.shape
     nearest = knn[:, :, :k]
-    if nearest.shape[2] < k or bool((nearest < 0).any()):
+    if not holds_neighbours(knn, k):
         raise ValueError(f"K holds fewer than {k} neighbours for some point: build it with "
                          "more columns (knn_search(columns=...))")
     index = nearest + (torch.arange(b, device=x.device) * n)[:, None, None]
@@ -198,6 +217,7 @@ class KnnNet(nn.Module):
                  head: tuple[int, ...] = HEAD, dropout: float = DROPOUT) -> None:
         super().__init__()
         self.classes = classes
+        self.blocks = blocks
         convs: list[nn.Module] = []
         d = 3
         for block in blocks:
@@ -225,7 +245,13 @@ class KnnNet(nn.Module):
             keep = self.subsample(scores)
             x = x.gather(1, keep[:, :, None].expand(-1, -1, x.shape[2]))
             scores = scores.gather(1, keep)
+            points = points.gather(1, keep[:, :, None].expand(-1, -1, 3))
             knn = subsample_knn(knn, keep)
+            if i + 2 < len(self.convs) and not holds_neighbours(knn, self.blocks[i // 2 + 1].k):
+                # A truncated K left some row short of the next block's k (rare: see
+                # KNN_COLUMNS): search the kept points again, which gives the rows the
+                # full K would have subsampled to (up to the order of equal distances).
+                knn = knn_search(points, columns=None)
         out: Tensor = x.max(dim=1).values
         return out
 

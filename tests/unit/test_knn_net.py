@@ -98,6 +98,18 @@ def test_the_network_ignores_the_order_of_the_points() -> None:
         assert net.features(p).shape == (2, 512)
 
 
+def test_a_k_truncated_short_gives_what_the_full_k_gives() -> None:
+    # 24 columns leave some rows of the last block short of its 12 neighbours: the network
+    # then searches the kept points again, and computes what it would from the full K.
+    torch.manual_seed(3)
+    net = KnnNet(classes=10).eval()
+    p = cloud(n=1024)
+    with torch.no_grad():
+        truncated = net.features(p, knn_search(p, columns=24))
+        full = net.features(p, knn_search(p, columns=None))
+    assert torch.allclose(truncated, full, atol=1e-5)
+
+
 def test_training_subsamples_at_random_and_learns() -> None:
     torch.manual_seed(2)
     small = (Block(4, 16, 16), Block(8, 16, 16), Block(12, 32, 32))
