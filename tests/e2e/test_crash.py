@@ -45,6 +45,11 @@ WATCH_TIMEOUT_S = 60.0
 FINISH_TIMEOUT_S = 60.0
 """Bound on the job finishing after the restart."""
 WORKER_EXIT_TIMEOUT_S = 10.0
+PILE = ["towel", "shorts"]
+"""The garments of each trial's pile: the fewest a pile holds. The test stages never touch
+them, but the simulated cell lays the heap out (crumpling each garment) when the job starts
+and again after the restart; with five garments of 500 vertices that was most of a trial."""
+SCENE_ENV = {"FOLDCELL_SIM__MESH_VERTICES": "100"}
 
 
 def kill_point(trial: int) -> tuple[str, int]:
@@ -81,7 +86,7 @@ def test_sigkill_mid_stage_resumes_from_the_last_commit(trial: int, tmp_path: Pa
     """Kill ``foldcell serve`` with SIGKILL mid-stage; after a restart the job completes,
     committed stages are not re-run, and the interrupted stage re-runs in doubt."""
     target, step = kill_point(trial)
-    svc = ServiceDir.create(tmp_path, steps=STEPS, step_s=STEP_S)
+    svc = ServiceDir.create(tmp_path, steps=STEPS, step_s=STEP_S, extra_env=SCENE_ENV)
 
     # 1. Start the service, submit a pile job and kill the service in the middle of `target`.
     first = svc.start()
@@ -89,7 +94,7 @@ def test_sigkill_mid_stage_resumes_from_the_last_commit(trial: int, tmp_path: Pa
         worker = first.worker_pid()
         assert worker is not None
         assert pid_alive(worker)
-        job_id = first.submit("pile")["id"]
+        job_id = first.submit("pile", garments=PILE)["id"]
         wait_for_progress(first, job_id, target, step)
         before_kill = first.job(job_id)
         os.kill(first.pid, signal.SIGKILL)
