@@ -90,7 +90,7 @@ def classify_settings(settings: Settings) -> ClassifySettings:
     return ClassifySettings(classifier=loader, min_confidence=c.min_confidence,
                             regrasp=c.regrasp, step_deg=c.wrist_step_deg,
                             limit_deg=c.wrist_limit_deg, wrist_rate_rad_s=c.wrist_rate_rad_s,
-                            settle_s=c.settle_s, seed=settings.sim.seed)
+                            settle_s=c.settle_s, icp=c.icp, seed=settings.sim.seed)
 
 
 @dataclass

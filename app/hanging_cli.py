@@ -1,8 +1,8 @@
 """``foldcell eval hanging`` and ``foldcell train svm``: the hanging-garment classifier on a
 simulated hanging data set (thesis §6.7-6.8, Tables 6.1-6.3).
 
-    foldcell eval hanging --dataset DIR [--weights knnnet.pt] [--json]
-    foldcell train svm --dataset DIR --out garment_svm.json [--weights knnnet.pt]
+    foldcell eval hanging --dataset DIR [--weights knnnet.pt] [--icp] [--json]
+    foldcell train svm --dataset DIR --out garment_svm.json [--weights knnnet.pt] [--icp]
 """
 
 from __future__ import annotations
@@ -29,9 +29,13 @@ DatasetOpt = Annotated[Path, typer.Option(help="Folder of 'foldcell sim dataset 
                                           "hanging --items N'.")]
 WeightsOpt = Annotated[Path | None, typer.Option(
     help="KnnNet weights (default: the shipped ones, pretrained on ModelNet10).")]
+IcpOpt = Annotated[bool, typer.Option(
+    "--icp", help="Refine the wrist's poses by ICP before fusing (off by default: see the "
+                  "README for what it changed).")]
 
 
-def _features(dataset: Path, weights: Path | None) -> tuple[Any, Any, list[str], float]:
+def _features(dataset: Path, weights: Path | None, icp: bool = False
+              ) -> tuple[Any, Any, list[str], float]:
     from app.hanging_eval import hanging_samples, sample_features
     from domain.errors import InvalidInput
     from domain.perception.knn_net import KnnNet
@@ -45,19 +49,20 @@ def _features(dataset: Path, weights: Path | None) -> tuple[Any, Any, list[str],
     with Progress(console=err_console, transient=True) as bar:
         task = bar.add_task("fusing", total=len(samples))
         features, failed = sample_features(
-            samples, net, progress=lambda done, _n: bar.update(task, completed=done))
+            samples, net, progress=lambda done, _n: bar.update(task, completed=done),
+            refine=icp)
     return samples, features, failed, (time.perf_counter() - start) / len(samples)
 
 
 @eval_cli.command("hanging")
-def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None,
+def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None, icp: IcpOpt = False,
                      as_json: Annotated[bool, typer.Option("--json")] = False) -> None:
     """Leave-one-item-out accuracy per category and the confusion matrices for random
     grasps, the lowest point, and both mixed (thesis Tables 6.1-6.3)."""
     from app.hanging_eval import evaluate_hanging
 
     try:
-        samples, features, failed, per_sequence_s = _features(dataset, weights)
+        samples, features, failed, per_sequence_s = _features(dataset, weights, icp)
         with Progress(console=err_console, transient=True) as bar:
             tasks: dict[str, Any] = {}
 
@@ -100,18 +105,18 @@ def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None,
 @train_cli.command("svm")
 def train_svm_cmd(dataset: DatasetOpt,
                   out: Annotated[Path, typer.Option(help="SVM file (JSON) to write.")],
-                  weights: WeightsOpt = None) -> None:
+                  weights: WeightsOpt = None, icp: IcpOpt = False) -> None:
     """Train the garment SVM on all of a hanging data set (C by leave-one-item-out, §6.7)."""
     from app.hanging_eval import save_svm, train_svm
 
     try:
-        samples, features, failed, _ = _features(dataset, weights)
+        samples, features, failed, _ = _features(dataset, weights, icp)
         svm, scores = train_svm(samples, features)
     except Exception as exc:
         raise _fail(exc) from None
     provenance = {"command": "foldcell " + shlex.join(sys.argv[1:]),
                   "dataset": str(dataset), "sequences": len(samples) - len(failed),
-                  "weights": "shipped" if weights is None else str(weights)}
+                  "weights": "shipped" if weights is None else str(weights), "icp": icp}
     save_svm(svm, scores, out, provenance)
     console.print(f"C = {svm.c} (leave-one-item-out accuracy {scores[svm.c]:.1%}) · {out}",
                   highlight=False)

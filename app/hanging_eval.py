@@ -67,16 +67,17 @@ Progress = Callable[[int, int], None]
 
 
 def sample_features(samples: Sequence[HangingSample], net: KnnNet, seed: int = 0,
-                    progress: Progress | None = None
+                    progress: Progress | None = None, refine: bool = False
                     ) -> tuple[npt.NDArray[np.float32], list[str]]:
     """The pooled feature (M, 512) of each sequence that fuses, and the names of those that
-    do not (nothing seen in the box)."""
+    do not (nothing seen in the box). ``refine``: the poses refined by ICP first."""
     rng = np.random.default_rng(seed)
     clouds: list[npt.NDArray[np.float32] | None] = []
     failed: list[str] = []
     for n, sample in enumerate(samples, 1):
         try:
-            clouds.append(fuse_hanging(read_hanging_views(sample.views), rng).cloud)
+            clouds.append(fuse_hanging(read_hanging_views(sample.views), rng,
+                                       refine=refine).cloud)
         except PerceptionFailed:
             failed.append(sample.name)
             clouds.append(None)

@@ -153,6 +153,8 @@ def perceive_hanging_cmd(
     weights: Annotated[Path | None, typer.Option(
         help="KnnNet weights; default: the shipped ones (ModelNet10).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the point sampling.")] = 0,
+    icp: Annotated[bool, typer.Option(
+        "--icp", help="Refine the wrist's poses by ICP before fusing.")] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Name a hanging garment's category from depth views turned by the wrist (ch. 6): fuse
@@ -166,7 +168,8 @@ def perceive_hanging_cmd(
 
     try:
         classifier = load_hanging_classifier(svm, weights)
-        seen = fuse_hanging(read_hanging_views(views), np.random.default_rng(seed))
+        seen = fuse_hanging(read_hanging_views(views), np.random.default_rng(seed),
+                            refine=icp)
         start = time.perf_counter()
         category, probabilities = classifier.classify(seen.cloud)
         timings = {**seen.timings_ms, "classify": (time.perf_counter() - start) * 1e3}

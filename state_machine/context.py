@@ -34,7 +34,8 @@ class ClassifySettings:
     there is no SVM to classify with. A look whose best class is less probable than
     ``min_confidence`` asks for a regrasp of the lowest point and a second look (if
     ``regrasp``), at most once. The wrist turns from ``-limit_deg`` to ``+limit_deg`` in
-    ``step_deg`` steps, at most ``wrist_rate_rad_s``, and rests ``settle_s`` at each view."""
+    ``step_deg`` steps, at most ``wrist_rate_rad_s``, and rests ``settle_s`` at each view.
+    With ``icp`` the wrist's poses are refined by ICP before the views are fused."""
 
     classifier: Callable[[], CloudClassifier]
     min_confidence: float = 0.5
@@ -43,6 +44,7 @@ class ClassifySettings:
     limit_deg: float = 165.0
     wrist_rate_rad_s: float = 1.0
     settle_s: float = 0.25
+    icp: bool = False
     camera: str = "hanging"
     seed: int = 0
 

@@ -10,7 +10,9 @@ its z axis is the tool's reversed (up, for a tool pointing down) and its x axis 
 A hanging garment turned by the last joint keeps (nearly) still in it, so the camera's pose
 in it, ``inv(tool_to_world @ GARMENT_IN_TOOL) @ camera_to_world``, comes from the wrist angle
 through the arm's kinematics (thesis §6.1). The thesis tracked the camera by KinFu's ICP
-instead; we take the poses as they come and do not refine them.
+instead; ``fuse_hanging(..., refine=True)`` refines the wrist's poses so
+(:mod:`domain.perception.pose_refinement`), and by default they are taken as they come (see
+the README for what refining changed).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy.typing as npt
 
 from domain.errors import InvalidInput
 from domain.frames import DepthImage, Intrinsics, Transform
+from domain.perception.pose_refinement import Refinement, refine_poses
 from domain.perception.tsdf import Box, DepthView, Points3, fuse, sample_cloud, surface_points
 
 if TYPE_CHECKING:  # torch and scikit-learn take 3 s to import: only what classifies needs them
@@ -78,6 +81,8 @@ class HangingCloud:
     surface: Points3
     cloud: npt.NDArray[np.float32]
     timings_ms: dict[str, float] = field(default_factory=dict)
+    refinement: Refinement | None = None
+    """What the ICP refinement of the poses did, if it ran."""
 
 
 def garment_views(views: Sequence[HangingView]) -> list[DepthView]:
@@ -122,22 +127,32 @@ def hanging_part(surface: Points3, gap_m: float = GAP_M) -> Points3:
 
 
 def fuse_hanging(views: Sequence[HangingView], rng: np.random.Generator,
-                 box: Box = HANGING_BOX) -> HangingCloud:
+                 box: Box = HANGING_BOX, refine: bool = False) -> HangingCloud:
     """Fuse the views into a TSDF in the garment's frame, keep its zero crossings that hang
     from the grip (:func:`hanging_part`), and sample the cloud KnnNet takes (thesis
-    §6.1)."""
+    §6.1). With ``refine``, the wrist's poses are first refined by ICP, frame to model, as
+    KinectFusion tracks its sensor (:func:`~domain.perception.pose_refinement.refine_poses`)."""
     if not views:
         raise InvalidInput("no views of the hanging garment")
     start = time.perf_counter()
-    volume = fuse(garment_views(views), box)
+    posed = garment_views(views)
+    refinement = None
+    timings: dict[str, float] = {}
+    if refine:
+        # A first fusion under the wrist's poses tells the garment from what stood by it.
+        first = hanging_part(surface_points(fuse(posed, box)))
+        posed, refinement = refine_poses(posed, box, garment=first)
+        timings["icp"] = (time.perf_counter() - start) * 1e3
+    started = time.perf_counter()
+    volume = fuse(posed, box)
     fused = time.perf_counter()
     surface = hanging_part(surface_points(volume))
     extracted = time.perf_counter()
     cloud = sample_cloud(surface, rng)
     done = time.perf_counter()
-    return HangingCloud(surface, cloud, {"fuse": (fused - start) * 1e3,
-                                         "surface": (extracted - fused) * 1e3,
-                                         "sample": (done - extracted) * 1e3})
+    timings.update({"fuse": (fused - started) * 1e3, "surface": (extracted - fused) * 1e3,
+                    "sample": (done - extracted) * 1e3})
+    return HangingCloud(surface, cloud, timings, refinement)
 
 
 class HangingClassifier:

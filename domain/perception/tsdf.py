@@ -184,9 +184,23 @@ def _dilated(mask: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
 
 
 def _camera_points(view: DepthView, box: Box) -> npt.NDArray[np.float64]:
+    return measured_points(view, box)[0]
+
+
+EDGE_M = 0.02
+"""A pixel whose neighbours' depths differ from its own by more than this lies on a depth
+edge (a silhouette, a fold over another layer): its normal is not the surface's."""
+
+
+def measured_points(view: DepthView, box: Box, normals: bool = False
+                    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
     """The measured points (P, 3) in the garment's frame of the pixels with depth inside the
-    box (only the image rectangle and the depth range the box's corners project to are
-    looked at: most of a view is elsewhere)."""
+    box, and with ``normals`` their unit normals (P, 3), facing the camera, from the cross
+    product of the neighbouring pixels' points; only points with a normal are kept then
+    (none on a depth edge, see :data:`EDGE_M`).
+
+    Only the image rectangle and the depth range that the box's corners project to are looked
+    at: most of a view is elsewhere."""
     depth = np.asarray(view.depth)
     if depth.ndim != 2:
         raise InvalidInput(f"a depth map must be (H, W), got {depth.shape}")
@@ -204,14 +218,47 @@ def _camera_points(view: DepthView, box: Box) -> npt.NDArray[np.float64]:
     near, far = float(cam_corners[:, 2].min()), float(cam_corners[:, 2].max())
     crop = depth[y0:y1, x0:x1]
     with np.errstate(invalid="ignore"):
-        ys, xs = np.nonzero((crop >= near) & (crop <= far))
+        wanted = (crop >= near) & (crop <= far)
+    normal: npt.NDArray[np.float64] | None = None
+    if normals:
+        wanted, normal = _pixel_normals(crop, wanted, x0, y0, k)
+    ys, xs = np.nonzero(wanted)
     z = crop[ys, xs].astype(np.float64)
     cam = np.column_stack([(xs + (x0 - k.cx)) / k.fx * z, (ys + (y0 - k.cy)) / k.fy * z, z])
     # numpy multiplies by a transposed (strided) matrix without BLAS: 10x slower (measured).
-    points = cam @ np.ascontiguousarray(view.camera_to_object[:3, :3].T)
+    rotation = np.ascontiguousarray(view.camera_to_object[:3, :3].T)
+    points = cam @ rotation
     points += view.camera_to_object[:3, 3]
-    out: npt.NDArray[np.float64] = points[box.holds(points)]
-    return out
+    inside = box.holds(points)
+    if normal is not None:
+        normal = (normal @ rotation)[inside]
+    return points[inside], normal
+
+
+def _pixel_normals(crop: npt.NDArray[np.floating], wanted: npt.NDArray[np.bool_], x0: int,
+                   y0: int, k: Intrinsics
+                   ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]]:
+    """Which of the ``wanted`` pixels of ``crop`` have a normal, and their normals (P, 3) in
+    the camera's frame in ``np.nonzero`` order: the cross product of the differences of the
+    points left and right and above and below, oriented towards the camera."""
+    h, w = crop.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    z = np.where(wanted, crop, np.nan).astype(np.float64)
+    cloud = np.stack([(xs + (x0 - k.cx)) / k.fx * z, (ys + (y0 - k.cy)) / k.fy * z, z], -1)
+    dx = np.full_like(cloud, np.nan)
+    dy = np.full_like(cloud, np.nan)
+    dx[:, 1:-1] = cloud[:, 2:] - cloud[:, :-2]
+    dy[1:-1] = cloud[2:] - cloud[:-2]
+    with np.errstate(invalid="ignore"):
+        smooth = (np.abs(dx[..., 2]) < 2 * EDGE_M) & (np.abs(dy[..., 2]) < 2 * EDGE_M)
+    n = np.cross(dx, dy)
+    length = np.linalg.norm(n, axis=-1)
+    with np.errstate(invalid="ignore"):
+        ok = wanted & smooth & (length > 0)
+    n = n[ok] / length[ok][:, None]
+    facing = (n * cloud[ok]).sum(-1) > 0  # the normal points away from the camera: turn it
+    n[facing] *= -1.0
+    return ok, n
 
 
 def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]

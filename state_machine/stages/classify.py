@@ -259,7 +259,7 @@ class ClassifyStage:
             raise
         state.pop("turning")
         ctx.save(state)
-        seen = fuse_hanging(views, np.random.default_rng(config.seed + n))
+        seen = fuse_hanging(views, np.random.default_rng(config.seed + n), refine=config.icp)
         begun = time.perf_counter()
         category, probabilities = classifier.classify(seen.cloud)
         timings = dict(seen.timings_ms, classify=(time.perf_counter() - begun) * 1e3)

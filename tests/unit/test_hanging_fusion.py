@@ -30,6 +30,19 @@ def test_the_hung_ball_is_fused_whole_and_what_stood_still_is_carved_away():
     assert set(seen.timings_ms) == {"fuse", "surface", "sample"}
 
 
+def test_refining_exact_poses_by_icp_leaves_them_and_the_ball_as_they_were():
+    # Only the garment is aligned: the stationary ball and the wall, swept round its frame,
+    # would drag every view after them.
+    seen = fuse_hanging(views(), np.random.default_rng(0), BOX, refine=True)
+    assert seen.refinement is not None
+    assert seen.refinement.trusted.all()
+    assert float(seen.refinement.turn_deg.max()) < 1.0
+    assert float(seen.refinement.shift_m.max()) < 0.005
+    off = np.abs(np.linalg.norm(seen.surface - HUNG, axis=1) - HUNG_RADIUS)
+    assert np.mean(off < 1.5 * VOXEL_M) > 0.98
+    assert "icp" in seen.timings_ms
+
+
 def test_views_without_poses_or_depth_are_refused():
     with pytest.raises(InvalidInput, match="no views"):
         fuse_hanging([], np.random.default_rng(0))
