@@ -38,6 +38,13 @@ TRUNCATION_VOXELS = 3.0
 CLOUD_POINTS = 1024
 CANDIDATE_VOXELS = 2
 """How near a measured point (in voxels, along each axis) a voxel must be to be fused."""
+COARSE = 2
+"""Of the candidate voxels, only those within a coarse voxel of where a grid of ``COARSE``
+times the voxel's side, fused first with the same μ, changes sign are fused. A swaying
+towel's views leave candidates in a thick shell round it (866 thousand for a 91x150 cm
+towel), and few of them near its surface (76 thousand): the coarse grid costs an eighth of
+the fine one, and the surface came out within a voxel of the full grid's at 98.5-99.95 % of
+its points (three towels). (Ours, for speed: KinectFusion fuses every voxel.)"""
 MIN_VIEWS = 2
 """A voxel is a candidate only near a point that this many views measured in it. What stood
 still while the garment turned (the arms' bases beside a hanging garment) sweeps through
@@ -132,40 +139,101 @@ def _fuse(views: Sequence[DepthView], box: Box, voxel_m: float,
           truncation_voxels: float) -> TsdfVolume:
     lo, hi = np.asarray(box.lo, dtype=np.float64), np.asarray(box.hi, dtype=np.float64)
     shape = tuple(int(s) for s in np.ceil((hi - lo) / voxel_m).astype(int) + 1)
-    mu = truncation_voxels * voxel_m
+    mu = np.float32(truncation_voxels * voxel_m)
     hits = np.zeros(int(np.prod(shape)), dtype=np.int32)
     for view in views:
+        # The points lie in the box, so each rounds to a voxel of the grid.
         ijk = np.rint((_camera_points(view, box) - lo) / voxel_m).astype(np.intp)
-        ok = ((ijk >= 0) & (ijk < shape)).all(axis=1)
         # Fancy-index += adds once per distinct cell: a view counts once in a voxel.
-        hits[np.ravel_multi_index(tuple(ijk[ok].T), shape)] += 1
+        hits[(ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]] += 1
     near = (hits >= MIN_VIEWS).reshape(shape)
     # The voxels within CANDIDATE_VOXELS (a cube) of some measured point: where a crossing
     # can be. The fused surface lies between the views' measured ones, which disagree by a
     # centimetre or two as the garment sways, so within 2 voxels of one of them; the views'
     # bands reach μ = 3 voxels, and keeping those too cost 20 % more for the same surface
     # (25610 points against 25575 for a hung towel).
-    voxels = np.flatnonzero(_dilated(near, CANDIDATE_VOXELS))
+    candidate = _dilated(near, CANDIDATE_VOXELS)
+    # Of those, only the ones near where a grid of twice the voxel's side, fused first,
+    # changes sign (see COARSE).
+    coarse_shape = tuple((n + COARSE - 1) // COARSE for n in shape)
+    coarse = np.zeros(coarse_shape, dtype=bool)
+    for offset in np.ndindex(*(COARSE,) * 3):
+        part = candidate[tuple(slice(o, None, COARSE) for o in offset)]
+        coarse[tuple(slice(0, n) for n in part.shape)] |= part
+    cells = np.flatnonzero(coarse)
+    coarse_ijk = np.column_stack(np.unravel_index(cells, coarse_shape))
+    coarse_centres = lo + voxel_m * (COARSE * coarse_ijk + (COARSE - 1) / 2)
+    inside = box.holds(coarse_centres)
+    cells = cells[inside]
+    coarse_tsdf, coarse_weight = _averaged(views, coarse_centres[inside].astype(np.float32), mu)
+    grid = np.ones(coarse.size, dtype=np.float32)
+    grid[cells] = coarse_tsdf
+    known = np.zeros(coarse.size, dtype=bool)
+    known[cells] = coarse_weight > 0
+    crossing = _dilated(_sign_changes(grid.reshape(coarse_shape), known.reshape(coarse_shape)),
+                        1)
+    for axis in range(3):
+        crossing = np.repeat(crossing, COARSE, axis=axis)
+    candidate &= crossing[:shape[0], :shape[1], :shape[2]]
+    voxels = np.flatnonzero(candidate)
     centres = lo + voxel_m * np.column_stack(np.unravel_index(voxels, shape))
     inside = box.holds(centres)  # the cylinder's, too
-    voxels, centres = voxels[inside], centres[inside].astype(np.float32)
-    tsdf_sum = np.zeros(len(voxels), dtype=np.float32)
-    weight = np.zeros(len(voxels), dtype=np.float32)
+    voxels = voxels[inside]
+    fine_tsdf, weight = _averaged(views, centres[inside].astype(np.float32), mu)
+    tsdf = np.ones(int(np.prod(shape)), dtype=np.float32)
+    weights = np.zeros(int(np.prod(shape)), dtype=np.float32)
+    tsdf[voxels] = fine_tsdf
+    weights[voxels] = weight
+    return TsdfVolume(lo, voxel_m, tsdf.reshape(shape), weights.reshape(shape))
+
+
+def _averaged(views: Sequence[DepthView], centres: npt.NDArray[np.float32], mu: np.float32
+              ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """The TSDF (N,) at each of ``centres`` (N, 3), averaged over the views that updated it
+    (1 where none did), and their count (N,)."""
+    tsdf_sum = np.zeros(len(centres), dtype=np.float32)
+    weight = np.zeros(len(centres), dtype=np.float32)
     for view in views:
         sdf = _projective_sdf(view, centres)
         # KinectFusion: a voxel far behind the surface (sdf < -μ) is not updated (unseen);
         # one in front of it is, with +1, so that what stood there in another view only (the
         # other arm, swept round by the garment's turning frame) is carved away. NaN (no
         # depth at its pixel) compares false: not updated.
-        keep = sdf >= -mu
-        tsdf_sum += np.where(keep, np.minimum(np.float32(1.0), sdf / np.float32(mu)), 0.0)
+        sdf /= mu
+        keep = sdf >= -1.0
+        np.minimum(sdf, 1.0, out=sdf)
+        sdf[~keep] = 0.0
+        tsdf_sum += sdf
         weight += keep
-    tsdf = np.ones(int(np.prod(shape)), dtype=np.float32)
-    weights = np.zeros(int(np.prod(shape)), dtype=np.float32)
     seen = weight > 0
-    tsdf[voxels[seen]] = tsdf_sum[seen] / weight[seen]
-    weights[voxels] = weight
-    return TsdfVolume(lo, voxel_m, tsdf.reshape(shape), weights.reshape(shape))
+    out = np.ones(len(centres), dtype=np.float32)
+    out[seen] = tsdf_sum[seen] / weight[seen]
+    return out, weight
+
+
+def _sign_changes(tsdf: npt.NDArray[np.float32], known: npt.NDArray[np.bool_]
+                  ) -> npt.NDArray[np.bool_]:
+    """The voxels on either side of a zero crossing (see :func:`surface_points`)."""
+    out = np.zeros(tsdf.shape, dtype=bool)
+    for axis in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        cross = _crossing(tsdf[tuple(a)], tsdf[tuple(b)], known[tuple(a)], known[tuple(b)])
+        out[tuple(a)] |= cross
+        out[tuple(b)] |= cross
+    return out
+
+
+def _crossing(ta: npt.NDArray[np.floating], tb: npt.NDArray[np.floating],
+              known_a: npt.NDArray[np.bool_], known_b: npt.NDArray[np.bool_]
+              ) -> npt.NDArray[np.bool_]:
+    """Where the TSDF changes sign between neighbours ``a`` and ``b``: both sides measured,
+    and not the jump at the band's edge between a truncated +1 and a truncated -1 on
+    opposite sides of a thin sheet."""
+    out: npt.NDArray[np.bool_] = known_a & known_b & (np.sign(ta) != np.sign(tb)) & \
+        (np.abs(ta - tb) < 2.0)
+    return out
 
 
 def _dilated(mask: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
@@ -307,10 +375,7 @@ def surface_points(volume: TsdfVolume) -> Points3:
         b = [slice(None)] * 3
         a[axis], b[axis] = slice(0, -1), slice(1, None)
         ta, tb = t[tuple(a)], t[tuple(b)]
-        # Only a real crossing: both sides measured, and not the jump at the band's edge
-        # between a truncated +1 and a truncated -1 on opposite sides of a thin sheet.
-        cross = known[tuple(a)] & known[tuple(b)] & (np.sign(ta) != np.sign(tb)) & \
-            (np.abs(ta - tb) < 2.0)
+        cross = _crossing(ta, tb, known[tuple(a)], known[tuple(b)])
         i = np.argwhere(cross)
         if len(i) == 0:
             continue
