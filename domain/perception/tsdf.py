@@ -367,20 +367,27 @@ def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
 
 def surface_points(volume: TsdfVolume) -> Points3:
     """The surface (M, 3): for each pair of neighbouring known voxels (along x, y or z) whose
-    TSDF changes sign, the zero crossing interpolated linearly between their centres."""
+    TSDF changes sign, the zero crossing interpolated linearly between their centres.
+
+    Only the known voxels are looked at, each with its next neighbour along each axis: a
+    fused grid is mostly unknown (76 thousand known of 2.9 million for a hung towel)."""
     parts: list[Points3] = []
-    t, known = volume.tsdf.astype(np.float64), volume.weight > 0
+    shape = volume.tsdf.shape
+    t = volume.tsdf.reshape(-1)
+    known = volume.weight.reshape(-1) > 0
+    voxels = np.flatnonzero(known)
+    ijk = np.column_stack(np.unravel_index(voxels, shape))
+    strides = (shape[1] * shape[2], shape[2], 1)
     for axis in range(3):
-        a = [slice(None)] * 3
-        b = [slice(None)] * 3
-        a[axis], b[axis] = slice(0, -1), slice(1, None)
-        ta, tb = t[tuple(a)], t[tuple(b)]
-        cross = _crossing(ta, tb, known[tuple(a)], known[tuple(b)])
-        i = np.argwhere(cross)
-        if len(i) == 0:
+        has_next = ijk[:, axis] < shape[axis] - 1
+        a = voxels[has_next]
+        b = a + strides[axis]
+        ta, tb = t[a].astype(np.float64), t[b].astype(np.float64)
+        cross = _crossing(ta, tb, np.ones(len(a), dtype=bool), known[b])
+        if not cross.any():
             continue
         frac = ta[cross] / (ta[cross] - tb[cross])
-        pos = i.astype(np.float64)
+        pos = ijk[has_next][cross].astype(np.float64)
         pos[:, axis] += frac
         parts.append(volume.origin + volume.voxel_m * pos)
     if not parts:
