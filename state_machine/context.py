@@ -43,7 +43,7 @@ class ClassifySettings:
     step_deg: float = 10.0
     limit_deg: float = 165.0
     wrist_rate_rad_s: float = 1.0
-    settle_s: float = 0.25
+    settle_s: float = 1.0
     icp: bool = False
     camera: str = "hanging"
     seed: int = 0

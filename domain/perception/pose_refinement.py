@@ -43,6 +43,8 @@ the view back towards it: with 3 cm, 36 right poses of a synthetic torso drifted
 0.5° by the last view; with 1.5 cm (and the 5 mm grid), 1.7 mm and 0.08°."""
 MATCH_COS = 0.7
 """Nor are pairs whose normals are more than about 45° apart (the two sides of a sheet)."""
+NEIGHBOURS = 8
+"""Model points looked at for each point's pair (see ``_align``)."""
 MODEL_CELL_M = 0.005
 """The model keeps one point per cube of this side: the first view's that fell in it. On a
 curved surface a pair's tangent plane misses the view's point by about κd²/2 (d up to a
@@ -163,14 +165,19 @@ def _align(source: Points3, source_n: Points3, model_p: Points3, model_n: Points
     for _ in range(ITERATIONS):
         s = source @ correction[:3, :3].T + correction[:3, 3]
         ns = source_n @ correction[:3, :3].T
-        distance, index = tree.query(s, distance_upper_bound=MATCH_DISTANCE_M)
+        # A garment is a thin sheet: its two sides lie within a few mm of each other in the
+        # model, facing opposite ways, and the nearest model point is as likely the other
+        # side's. The nearest of the NEIGHBOURS whose normal agrees is the pair.
+        distance, index = tree.query(s, k=NEIGHBOURS, distance_upper_bound=MATCH_DISTANCE_M)
         found = np.isfinite(distance)
         index = np.where(found, index, 0)
-        ok = found & ((ns * model_n[index]).sum(-1) > MATCH_COS)
+        agrees = found & ((ns[:, None, :] * model_n[index]).sum(-1) > MATCH_COS)
+        ok = agrees.any(axis=1)
         pairs = int(ok.sum())
         if pairs < MIN_PAIRS:
             return correction, math.nan, pairs
-        s, q, n = s[ok], model_p[index[ok]], model_n[index[ok]]
+        nearest = index[ok, np.argmax(agrees[ok], axis=1)]
+        s, q, n = s[ok], model_p[nearest], model_n[nearest]
         # d residual / d (ω L, t), (M, 6): the turn in metres at the points' RMS reach L, so
         # that the eigenvalues below compare turns with shifts.
         reach = float(np.sqrt(np.mean((s * s).sum(-1))))
