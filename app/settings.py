@@ -202,7 +202,7 @@ class ClassifyStageSettings(StageSettingsModel):
     wrist_limit_deg: float = Field(165.0, gt=0.0, lt=180.0)
     wrist_rate_rad_s: float = Field(1.0, gt=0.0, le=3.0)
     # The garment must not flutter between views (thesis §6.1): see adapters/sim/cell.py's
-    # WRIST_SETTLE_STEPS for what a quarter of a second left.
+    # WRIST_REST_STEPS for what a quarter of a second left.
     settle_s: float = Field(1.0, ge=0.0, le=5.0)
     # Refine the wrist's poses by ICP before fusing (thesis §6.1's KinectFusion tracking).
     # Off: on the simulated cell it did not help (README, "Classifying a hanging garment").

@@ -50,13 +50,14 @@ whole of the 1.6 x 1.0 m table, and a garment on it, is in view."""
 FIELD_HALF_DEPTH_M = 0.38
 WRIST_JOINT = 6  # the Panda's last joint
 WRIST_FORCE_NM = 12.0
-WRIST_SETTLE_STEPS = 240
-"""Physics steps per 10° view (a second at 240 Hz): 0.17 s of turning, then a rest. The
-thesis turns the wrist slowly enough that the garment does not flutter (§6.1). With a
-quarter of a second a view, a hung towel still swung between views: its views' points lay
-16.8 mm (median) from the fused surface, and what swung was carved away, leaving a surface
-1.24 m long of a towel hanging 1.62 m; with a second, 13.2 mm and the whole 1.62 m (pants:
-11.8 and 8.3 mm). A sequence takes about 1.6 times as long to make."""
+WRIST_REST_STEPS = 200
+"""Physics steps (at 240 Hz) the wrist rests at each view after its turn there: with the
+0.17 s of a 10° turn, a second a view. The thesis turns the wrist slowly enough that the
+garment does not flutter (§6.1). With a quarter of a second a view (before), a hung towel
+still swung between views: its views' points lay 16.8 mm (median) from the fused surface,
+and what swung was carved away, leaving a surface 1.24 m long of a towel hanging 1.62 m;
+with a second, 13.2 mm and the whole 1.62 m (pants: 11.8 and 8.3 mm). A sequence takes
+about 1.6 times as long to make."""
 WRIST_START_SETTLE_STEPS = 720
 """Three seconds (at 240 Hz) of rest at the first view, after the turn there (up to 330°),
 for the swing of it to die away."""
@@ -247,14 +248,11 @@ class SimCell:
                                     targetPosition=math.radians(float(deg)),
                                     force=WRIST_FORCE_NM, maxVelocity=WRIST_SPEED_RAD_S,
                                     physicsClientId=cid)
-            if k == 0:
-                # The turn to the first angle can be 330°: first let it get there.
-                now = p.getJointState(body, WRIST_JOINT, physicsClientId=cid)[0]
-                turn_s = abs(math.radians(float(deg)) - now) / WRIST_SPEED_RAD_S
-                self.world.step(math.ceil(turn_s / self.world.config.time_step_s)
-                                + WRIST_START_SETTLE_STEPS)
-            else:
-                self.world.step(WRIST_SETTLE_STEPS)
+            # Each turn is let finish (the first can be 330°), then the wrist rests.
+            now = p.getJointState(body, WRIST_JOINT, physicsClientId=cid)[0]
+            turn_s = abs(math.radians(float(deg)) - now) / WRIST_SPEED_RAD_S
+            self.world.step(math.ceil(turn_s / self.world.config.time_step_s)
+                            + (WRIST_START_SETTLE_STEPS if k == 0 else WRIST_REST_STEPS))
             frame = self.cameras["hanging"].capture()
             tool = p.getLinkState(body, PANDA_TCP_LINK, computeForwardKinematics=True,
                                   physicsClientId=cid)
