@@ -43,8 +43,9 @@ COARSE = 2
 times the voxel's side, fused first with the same μ, changes sign are fused. A swaying
 towel's views leave candidates in a thick shell round it (866 thousand for a 91x150 cm
 towel), and few of them near its surface (76 thousand): the coarse grid costs an eighth of
-the fine one, and the surface came out within a voxel of the full grid's at 98.5-99.95 % of
-its points (three towels). (Ours, for speed: KinectFusion fuses every voxel.)"""
+the fine one, and the surface came out within a voxel of the full grid's at 96.8-99.96 % of
+its points (ten simulated sequences, 98.8 % median), in a third to a half of the time.
+(Ours, for speed: KinectFusion fuses every voxel.)"""
 MIN_VIEWS = 2
 """A voxel is a candidate only near a point that this many views measured in it. What stood
 still while the garment turned (the arms' bases beside a hanging garment) sweeps through
