@@ -144,7 +144,7 @@ def _fuse(views: Sequence[DepthView], box: Box, voxel_m: float,
     hits = np.zeros(int(np.prod(shape)), dtype=np.int32)
     for view in views:
         # The points lie in the box, so each rounds to a voxel of the grid.
-        ijk = np.rint((_camera_points(view, box) - lo) / voxel_m).astype(np.intp)
+        ijk = np.rint((measured_points(view, box)[0] - lo) / voxel_m).astype(np.intp)
         # Fancy-index += adds once per distinct cell: a view counts once in a voxel.
         hits[(ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]] += 1
     near = (hits >= MIN_VIEWS).reshape(shape)
@@ -215,25 +215,34 @@ def _averaged(views: Sequence[DepthView], centres: npt.NDArray[np.float32], mu: 
 def _sign_changes(tsdf: npt.NDArray[np.float32], known: npt.NDArray[np.bool_]
                   ) -> npt.NDArray[np.bool_]:
     """The voxels on either side of a zero crossing (see :func:`surface_points`)."""
-    out = np.zeros(tsdf.shape, dtype=bool)
+    out = np.zeros(tsdf.size, dtype=bool)
+    for _, a, b in _crossings(tsdf, known):
+        out[a] = True
+        out[b] = True
+    return out.reshape(tsdf.shape)
+
+
+def _crossings(tsdf: npt.NDArray[np.float32], known: npt.NDArray[np.bool_]
+               ) -> list[tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp]]]:
+    """Per axis, the flat indices (a, b) of each pair of neighbouring voxels, b next after a
+    along the axis, whose TSDF changes sign: both sides measured, and not the jump at the
+    band's edge between a truncated +1 and a truncated -1 on opposite sides of a thin sheet.
+
+    Only the known voxels are looked at, each with its next neighbour along each axis: a
+    fused grid is mostly unknown (76 thousand known of 2.9 million for a hung towel)."""
+    shape = tsdf.shape
+    t = tsdf.reshape(-1)
+    flat_known = known.reshape(-1)
+    voxels = np.flatnonzero(flat_known)
+    ijk = np.column_stack(np.unravel_index(voxels, shape))
+    strides = (shape[1] * shape[2], shape[2], 1)
+    out = []
     for axis in range(3):
-        a = [slice(None)] * 3
-        b = [slice(None)] * 3
-        a[axis], b[axis] = slice(0, -1), slice(1, None)
-        cross = _crossing(tsdf[tuple(a)], tsdf[tuple(b)], known[tuple(a)], known[tuple(b)])
-        out[tuple(a)] |= cross
-        out[tuple(b)] |= cross
-    return out
-
-
-def _crossing(ta: npt.NDArray[np.floating], tb: npt.NDArray[np.floating],
-              known_a: npt.NDArray[np.bool_], known_b: npt.NDArray[np.bool_]
-              ) -> npt.NDArray[np.bool_]:
-    """Where the TSDF changes sign between neighbours ``a`` and ``b``: both sides measured,
-    and not the jump at the band's edge between a truncated +1 and a truncated -1 on
-    opposite sides of a thin sheet."""
-    out: npt.NDArray[np.bool_] = known_a & known_b & (np.sign(ta) != np.sign(tb)) & \
-        (np.abs(ta - tb) < 2.0)
+        a = voxels[ijk[:, axis] < shape[axis] - 1]
+        b = a + strides[axis]
+        ta, tb = t[a], t[b]
+        cross = flat_known[b] & (np.sign(ta) != np.sign(tb)) & (np.abs(ta - tb) < 2.0)
+        out.append((axis, a[cross], b[cross]))
     return out
 
 
@@ -250,10 +259,6 @@ def _dilated(mask: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
             grown[tuple(hi)] |= out[tuple(lo)]
         out = grown
     return out
-
-
-def _camera_points(view: DepthView, box: Box) -> npt.NDArray[np.float64]:
-    return measured_points(view, box)[0]
 
 
 EDGE_M = 0.02
@@ -368,28 +373,14 @@ def _projective_sdf(view: DepthView, centres: npt.NDArray[np.float32]
 
 def surface_points(volume: TsdfVolume) -> Points3:
     """The surface (M, 3): for each pair of neighbouring known voxels (along x, y or z) whose
-    TSDF changes sign, the zero crossing interpolated linearly between their centres.
-
-    Only the known voxels are looked at, each with its next neighbour along each axis: a
-    fused grid is mostly unknown (76 thousand known of 2.9 million for a hung towel)."""
+    TSDF changes sign, the zero crossing interpolated linearly between their centres."""
+    t = volume.tsdf.reshape(-1).astype(np.float64)
     parts: list[Points3] = []
-    shape = volume.tsdf.shape
-    t = volume.tsdf.reshape(-1)
-    known = volume.weight.reshape(-1) > 0
-    voxels = np.flatnonzero(known)
-    ijk = np.column_stack(np.unravel_index(voxels, shape))
-    strides = (shape[1] * shape[2], shape[2], 1)
-    for axis in range(3):
-        has_next = ijk[:, axis] < shape[axis] - 1
-        a = voxels[has_next]
-        b = a + strides[axis]
-        ta, tb = t[a].astype(np.float64), t[b].astype(np.float64)
-        cross = _crossing(ta, tb, np.ones(len(a), dtype=bool), known[b])
-        if not cross.any():
+    for axis, a, b in _crossings(volume.tsdf, volume.weight > 0):
+        if len(a) == 0:
             continue
-        frac = ta[cross] / (ta[cross] - tb[cross])
-        pos = ijk[has_next][cross].astype(np.float64)
-        pos[:, axis] += frac
+        pos = np.column_stack(np.unravel_index(a, volume.tsdf.shape)).astype(np.float64)
+        pos[:, axis] += t[a] / (t[a] - t[b])
         parts.append(volume.origin + volume.voxel_m * pos)
     if not parts:
         return np.zeros((0, 3))
