@@ -1,5 +1,5 @@
 """``foldcell eval hanging`` and ``foldcell train svm``: the hanging-garment classifier on a
-simulated hanging data set (thesis §6.7-6.8, Tables 6.1-6.3).
+simulated hanging data set (thesis §6.7-6.8, Tables 6.1-6.4).
 
     foldcell eval hanging --dataset DIR [--weights knnnet.pt] [--icp] [--json]
     foldcell train svm --dataset DIR --out garment_svm.json [--weights knnnet.pt] [--icp]
@@ -32,16 +32,21 @@ WeightsOpt = Annotated[Path | None, typer.Option(
 IcpOpt = Annotated[bool, typer.Option(
     "--icp", help="Refine the wrist's poses by ICP before fusing (off by default: see the "
                   "README for what it changed).")]
+CategoriesOpt = Annotated[str | None, typer.Option(
+    help="Only these categories, comma-separated (e.g. shorts,pants,tshirt,shirt: the "
+         "thesis's lowest-point set, Table 6.3, holds no towels).")]
 
 
-def _features(dataset: Path, weights: Path | None, icp: bool = False
-              ) -> tuple[Any, Any, list[str], float]:
-    from app.hanging_eval import hanging_samples, sample_features
+def _features(dataset: Path, weights: Path | None, icp: bool = False,
+              categories: str | None = None) -> tuple[Any, Any, list[str], float]:
+    from app.hanging_eval import hanging_samples, of_categories, sample_features
     from domain.errors import InvalidInput
     from domain.perception.knn_net import KnnNet
     from domain.perception.network_weights import load_weights, shipped_knnnet
 
     samples = hanging_samples(dataset)
+    if categories is not None:
+        samples = of_categories(samples, [c.strip() for c in categories.split(",")])
     net = shipped_knnnet()[0] if weights is None else load_weights(weights)[0]
     if not isinstance(net, KnnNet):
         raise InvalidInput(f"{weights} holds a {type(net).__name__}, not a KnnNet")
@@ -56,13 +61,15 @@ def _features(dataset: Path, weights: Path | None, icp: bool = False
 
 @eval_cli.command("hanging")
 def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None, icp: IcpOpt = False,
+                     categories: CategoriesOpt = None,
                      as_json: Annotated[bool, typer.Option("--json")] = False) -> None:
     """Leave-one-item-out accuracy per category and the confusion matrices for random
-    grasps, the lowest point, and both mixed (thesis Tables 6.1-6.3)."""
+    grasps, the lowest point, and both mixed (thesis Tables 6.1-6.4)."""
     from app.hanging_eval import evaluate_hanging
 
     try:
-        samples, features, failed, per_sequence_s = _features(dataset, weights, icp)
+        samples, features, failed, per_sequence_s = _features(dataset, weights, icp,
+                                                               categories)
         with Progress(console=err_console, transient=True) as bar:
             tasks: dict[str, Any] = {}
 
@@ -79,7 +86,7 @@ def eval_hanging_cmd(dataset: DatasetOpt, weights: WeightsOpt = None, icp: IcpOp
     if as_json:
         print(json.dumps(result))
         return
-    for setting, table_no in (("random", "6.1"), ("lowest", "6.2"), ("mixed", "6.3")):
+    for setting, table_no in (("random", "6.1-6.2"), ("lowest", "6.3"), ("mixed", "6.4")):
         got = result[setting]
         if got is None:
             console.print(f"{setting}: no sequences", highlight=False)

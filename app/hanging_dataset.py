@@ -15,22 +15,29 @@ sequence before any (k+1)-th, so a cut run holds every item; ``--shard I/N`` mak
 sequences of every item for k = I, I + N, ..., so each shard holds every item too.
 A run goes on where an earlier one stopped: a sequence whose JSON exists is done (the JSON is
 written last). A sequence whose garment the simulator cannot hang is written down in
-``failed.jsonl`` and not tried again.
+``failed.jsonl`` and not tried again. The simulator runs in a child process that gives way to
+a fresh one every few sequences (:data:`SEQUENCES_PER_PROCESS`: PyBullet does not give back
+what a turning garment costs it).
 """
 
 from __future__ import annotations
 
+import atexit
 import json
-from collections.abc import Sequence
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from adapters.sim.cell import SimCell
 from app.bootstrap import sim_cell
 from app.settings import Settings
 from app.sim_tools import WRIST_STEP_DEG, Progress, hanging_sample
-from domain.errors import InvalidInput
+from domain.errors import DeviceUnavailable, InvalidInput
 from domain.garments import GarmentCategory
 
 GRASPS = ("random", "lowest")
@@ -86,11 +93,29 @@ def in_shard(sequence: HangingSequence, shard: tuple[int, int]) -> bool:
     return sequence.index % shard[1] == shard[0]
 
 
+SEQUENCES_PER_PROCESS = 4
+"""Each simulator process makes this many sequences, then a fresh one takes over. PyBullet
+keeps about 57 kB each physics step in which the grip's torsion moves a hanging cloth's
+vertices (``resetMeshData``) and frees it neither when the garment is removed nor when the
+client disconnects (measured: 2000 such steps, +130-170 MB each time, a client closed and
+opened between): about 0.5 GB a sequence, which took two runs side by side past this
+machine's 24 GB in 40 minutes. Only the process's end gives it back."""
+
+MakeSequence = Callable[[Settings, Path, HangingSequence, float], Path | None]
+"""Makes one sequence in a worker process: (settings, folder, sequence, wrist step °) ->
+its JSON, or None when the simulator could not make it."""
+
+
 def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int, seed: int,
                     categories: Sequence[GarmentCategory] = tuple(GarmentCategory),
                     shard: tuple[int, int] = (0, 1), wrist_step_deg: float = WRIST_STEP_DEG,
-                    progress: Progress | None = None) -> list[Path]:
-    """Make the sequences of ``shard`` not made yet; returns the JSON files written now."""
+                    progress: Progress | None = None,
+                    make: MakeSequence | None = None,
+                    per_process: int = SEQUENCES_PER_PROCESS) -> list[Path]:
+    """Make the sequences of ``shard`` not made yet; returns the JSON files written now.
+    They are made one at a time in a simulator process of their own, ``per_process`` to a
+    process (:data:`SEQUENCES_PER_PROCESS`). ``make`` (a module-level function, for tests)
+    makes one sequence in that process and returns its JSON, or None if it failed."""
     planned = sequences(categories, items, per_item, seed)
     out.mkdir(parents=True, exist_ok=True)
     _write_manifest(out, categories, items, per_item, seed, settings.sim.mesh_vertices)
@@ -98,25 +123,60 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
     todo = [s for s in planned if in_shard(s, shard)
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
     written: list[Path] = []
-    with sim_cell(settings) as cell:
-        for done, seq in enumerate(todo, 1):
-            try:
-                cell.workspace.hang(seq.category, np.random.default_rng(seq.seed),
-                                    by_lowest=seq.grasp == "lowest", item=seq.item)
-                # What the garment hangs by, as it came out: a lowest point out of reach
-                # laid flat leaves it hanging by the random point (see SimWorkspace.hang).
-                lowest = cell.truth.held_by_lowest_point()
-                written.append(hanging_sample(
-                    cell, out / seq.name, seq.seed, wrist_step_deg,
-                    extra={"item": seq.item_id, "sequence": seq.index,
-                           "grasp": "lowest" if lowest else "random",
-                           "grasp_asked": seq.grasp}))
-            except InvalidInput as exc:  # it blew up each time it was lifted, or turned
-                with (out / FAILED_FILE).open("a") as log:
-                    log.write(json.dumps({"name": seq.name, "reason": exc.message}) + "\n")
-            if progress is not None:
-                progress(done, len(todo))
+    maker = make or make_sequence
+    done = 0
+    # A pool of one process for each ``per_process`` sequences: its end is the only way to
+    # give PyBullet's memory back. (Python 3.11's ``max_tasks_per_child`` does it in one
+    # pool, but hung here once the first process had retired.) spawn, not fork: a fork
+    # would copy this process's PyBullet and torch into the child.
+    for first in range(0, len(todo), per_process):
+        chunk = todo[first:first + per_process]
+        with ProcessPoolExecutor(max_workers=1,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(maker, settings, out, seq, wrist_step_deg) for seq in chunk]
+            for seq, future in zip(chunk, futures, strict=True):
+                try:
+                    path = future.result()
+                except BrokenProcessPool:
+                    raise DeviceUnavailable(
+                        f"the simulator's process died while making {seq.name} (out of "
+                        f"memory, or PyBullet crashed); the {len(written)} sequences made "
+                        "before it are kept: run the same command again to go on from there"
+                    ) from None
+                if path is not None:
+                    written.append(path)
+                done += 1
+                if progress is not None:
+                    progress(done, len(todo))
     return written
+
+
+_CELL: list[SimCell] = []
+"""The simulated cell of this process, once it is opened (a data set's worker opens one)."""
+
+
+def make_sequence(settings: Settings, out: Path, seq: HangingSequence, wrist_step_deg: float
+                  ) -> Path | None:
+    """Hang ``seq``'s garment in this process's cell and write its views (the JSON last);
+    a garment the simulator cannot hang or turn is written down in ``failed.jsonl``."""
+    if not _CELL:
+        _CELL.append(sim_cell(settings).connect())
+        atexit.register(_CELL[0].close)
+    cell = _CELL[0]
+    try:
+        cell.workspace.hang(seq.category, np.random.default_rng(seq.seed),
+                            by_lowest=seq.grasp == "lowest", item=seq.item)
+        # What the garment hangs by, as it came out: a lowest point out of reach laid flat
+        # leaves it hanging by the random point (see SimWorkspace.hang).
+        lowest = cell.truth.held_by_lowest_point()
+        return hanging_sample(cell, out / seq.name, seq.seed, wrist_step_deg,
+                              extra={"item": seq.item_id, "sequence": seq.index,
+                                     "grasp": "lowest" if lowest else "random",
+                                     "grasp_asked": seq.grasp})
+    except InvalidInput as exc:  # it blew up each time it was lifted, or turned
+        with (out / FAILED_FILE).open("a") as log:
+            log.write(json.dumps({"name": seq.name, "reason": exc.message}) + "\n")
+        return None
 
 
 def _failed(out: Path) -> set[str]:

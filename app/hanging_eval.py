@@ -1,6 +1,6 @@
 """``foldcell eval hanging`` and ``foldcell train svm``: the hanging-garment classifier on a
 data set of ``foldcell sim dataset --scenario hanging --items N`` (thesis §6.8, Tables
-6.1-6.3).
+6.1-6.4).
 
 Each sequence is fused into a cloud and turned into KnnNet's pooled feature once. Then, for
 each grasp setting (random points, the lowest point, both mixed), every item in turn is left
@@ -27,7 +27,7 @@ from domain.perception.hanging import cloud_features, fuse_hanging
 from domain.perception.knn_net import KnnNet
 
 SETTINGS = ("random", "lowest", "mixed")
-"""Table 6.1: random grasps; 6.2: the lowest point; 6.3: both."""
+"""Tables 6.1-6.2: random grasps; 6.3: the lowest point; 6.4: both."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,18 @@ def hanging_samples(folder: Path) -> list[HangingSample]:
         raise InvalidInput(f"{folder} holds no hanging sequences with items (made by 'foldcell "
                            "sim dataset --scenario hanging --items N')")
     return out
+
+
+def of_categories(samples: Sequence[HangingSample], categories: Sequence[str]
+                  ) -> list[HangingSample]:
+    """The samples of ``categories`` only; a category the data set does not hold is an
+    error, not an empty table."""
+    held = {s.category for s in samples}
+    unknown = [c for c in categories if c not in held]
+    if unknown:
+        raise InvalidInput(f"the data set holds no {', '.join(unknown)} (it holds "
+                           f"{', '.join(sorted(held))})")
+    return [s for s in samples if s.category in set(categories)]
 
 
 Progress = Callable[[int, int], None]
@@ -146,7 +158,7 @@ def report(labels: Sequence[str], predicted: Sequence[str], classes: Sequence[st
 def evaluate_hanging(samples: Sequence[HangingSample], features: npt.NDArray[np.float32],
                      progress: Callable[[str, int, int], None] | None = None
                      ) -> dict[str, Any]:
-    """Tables 6.1-6.3: leave-one-item-out for random grasps, the lowest point, and both.
+    """Tables 6.1-6.4: leave-one-item-out for random grasps, the lowest point, and both.
     ``progress(setting, items done, items)``."""
     ok = np.asarray(np.isfinite(features).all(axis=1), dtype=bool)
     classes = sorted({s.category for s in samples})

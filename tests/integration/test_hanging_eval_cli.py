@@ -1,4 +1,4 @@
-"""``foldcell eval hanging`` (thesis Tables 6.1-6.3) and ``foldcell train svm`` on a small
+"""``foldcell eval hanging`` (thesis Tables 6.1-6.4) and ``foldcell train svm`` on a small
 hanging data set of synthetic shapes: two categories of three items each."""
 
 from __future__ import annotations
@@ -49,3 +49,25 @@ def test_a_folder_without_hanging_sequences_is_refused(tmp_path):
     result = runner.invoke(cli, ["eval", "hanging", "--dataset", str(tmp_path)])
     assert result.exit_code == 1
     assert "no hanging sequences" in result.stderr
+
+
+def test_the_tables_can_be_limited_to_some_categories(tmp_path):
+    data = write_dataset(tmp_path / "data")
+    (data / "cube-0-random-00.json").write_text(json.dumps(
+        {"scenario": "hanging", "category": "cube", "item": "cube-0", "grasp": "random",
+         "views": "no-such-folder"}))
+    # The cube's views are never read: only the balls and sticks are fused.
+    result = runner.invoke(cli, ["eval", "hanging", "--dataset", str(data), "--categories",
+                                 "ball,stick", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["sequences"] == 12
+    assert out["mixed"]["classes"] == ["ball", "stick"]
+
+
+def test_a_category_the_data_set_lacks_is_refused(tmp_path):
+    data = write_dataset(tmp_path / "data")
+    result = runner.invoke(cli, ["eval", "hanging", "--dataset", str(data), "--categories",
+                                 "ball,towel"])
+    assert result.exit_code == 1
+    assert "holds no towel" in result.stderr
