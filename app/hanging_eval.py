@@ -23,7 +23,7 @@ from app.hanging_files import read_hanging_views
 from app.perception_files import read_json
 from domain.errors import InvalidInput, PerceptionFailed
 from domain.perception.garment_svm import GarmentSvm, fit_svm
-from domain.perception.hanging import cloud_features, fuse_hanging
+from domain.perception.hanging import fuse_hanging, garment_feature
 from domain.perception.knn_net import KnnNet
 
 SETTINGS = ("random", "lowest", "mixed")
@@ -81,25 +81,22 @@ Progress = Callable[[int, int], None]
 def sample_features(samples: Sequence[HangingSample], net: KnnNet, seed: int = 0,
                     progress: Progress | None = None, refine: bool = False
                     ) -> tuple[npt.NDArray[np.float32], list[str]]:
-    """The pooled feature (M, 512) of each sequence that fuses, and the names of those that
-    do not (nothing seen in the box). ``refine``: the poses refined by ICP first."""
+    """The feature (M, 512) of each sequence that fuses (the mean of its clouds' pooled
+    features, :func:`~domain.perception.hanging.garment_feature`), NaN for those that do
+    not (nothing seen in the box), whose names come second. ``refine``: the poses refined
+    by ICP first."""
     rng = np.random.default_rng(seed)
-    clouds: list[npt.NDArray[np.float32] | None] = []
+    full = np.full((len(samples), net.feature_size), np.nan, dtype=np.float32)
     failed: list[str] = []
     for n, sample in enumerate(samples, 1):
         try:
-            clouds.append(fuse_hanging(read_hanging_views(sample.views), rng,
-                                       refine=refine).cloud)
+            seen = fuse_hanging(read_hanging_views(sample.views), rng, refine=refine)
         except PerceptionFailed:
             failed.append(sample.name)
-            clouds.append(None)
+        else:
+            full[n - 1] = garment_feature(net, seen.clouds)
         if progress is not None:
             progress(n, len(samples))
-    kept = [c for c in clouds if c is not None]
-    features = cloud_features(net, np.stack(kept)) if kept else np.zeros((0, net.feature_size),
-                                                                         np.float32)
-    full = np.full((len(samples), net.feature_size), np.nan, dtype=np.float32)
-    full[[i for i, c in enumerate(clouds) if c is not None]] = features
     return full, failed
 
 

@@ -158,7 +158,8 @@ def perceive_hanging_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Name a hanging garment's category from depth views turned by the wrist (ch. 6): fuse
-    them (TSDF), sample 1024 points, KnnNet's pooled feature, the linear SVM."""
+    them (TSDF), draw clouds of 1024 points, the mean of their KnnNet pooled features, the
+    linear SVM."""
     import time
 
     import numpy as np
@@ -171,7 +172,7 @@ def perceive_hanging_cmd(
         seen = fuse_hanging(read_hanging_views(views), np.random.default_rng(seed),
                             refine=icp)
         start = time.perf_counter()
-        category, probabilities = classifier.classify(seen.cloud)
+        category, probabilities = classifier.classify(seen.clouds)
         timings = {**seen.timings_ms, "classify": (time.perf_counter() - start) * 1e3}
     except Exception as exc:
         raise _fail(exc) from None

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.hanging_eval import hanging_samples
 from app.hanging_files import read_hanging_views
 from domain.errors import PerceptionFailed
-from domain.perception.hanging import cloud_features, fuse_hanging
+from domain.perception.hanging import fuse_hanging, garment_feature
 from domain.perception.network_weights import shipped_knnnet
 
 
@@ -52,11 +52,11 @@ def main() -> None:
             not_fused.append(sample.name)
             continue
         fused = time.perf_counter()
-        cloud_features(net, seen.cloud[None])
+        garment_feature(net, seen.clouds)
         done = time.perf_counter()
         views_per.append(len(views))
         for name, ms in (("read PNGs", (read - start) * 1e3), *seen.timings_ms.items(),
-                         ("KnnNet feature", (done - fused) * 1e3),
+                         (f"KnnNet features of {len(seen.clouds)} clouds", (done - fused) * 1e3),
                          ("fusion + classification", (done - read) * 1e3)):
             rows.setdefault(name, []).append(ms)
     table = Table(title=f"{len(views_per)} hanging sequences of {statistics.median(views_per):.0f}"

@@ -18,11 +18,12 @@ from state_machine.signals import StageInterrupted
 
 
 class CloudClassifier(Protocol):
-    """Names the category of a fused hanging-garment cloud (thesis §6.7): KnnNet's features
-    and the linear SVM (:class:`~domain.perception.hanging.HangingClassifier`)."""
+    """Names the category of a fused hanging garment (thesis §6.7): KnnNet's features and
+    the linear SVM (:class:`~domain.perception.hanging.HangingClassifier`)."""
 
-    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
-        """The category of ``cloud`` (N, 3) (unit ball) and every category's probability."""
+    def classify(self, clouds: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        """The category of the garment whose surface ``clouds`` (draws, N, 3) were drawn
+        from (each in the unit ball) and every category's probability."""
         ...
 
 

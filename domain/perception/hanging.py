@@ -2,8 +2,8 @@
 and the SVM classify (thesis ch. 6).
 
     views = [HangingView(depth, intrinsics, camera_to_world, tool_to_world), ...]
-    seen = fuse_hanging(views, rng)          # seen.cloud (1024, 3) in the unit ball
-    category, probabilities = HangingClassifier(net, svm).classify(seen.cloud)
+    seen = fuse_hanging(views, rng)          # seen.clouds (8, 1024, 3) in the unit ball
+    category, probabilities = HangingClassifier(net, svm).classify(seen.clouds)
 
 Frames: the garment's frame has its origin at the tool centre point and turns with the tool;
 its z axis is the tool's reversed (up, for a tool pointing down) and its x axis the tool's.
@@ -46,6 +46,13 @@ spreads 70-80 cm), and narrowing to 5 cm round at its top (``Box.flare``): the s
 arms' elbows stand 30 cm beside the grip."""
 
 
+CLOUD_DRAWS = 8
+"""How many clouds of n points are drawn from one fused surface; the garment's feature is the
+mean of their pooled features. (Ours: the thesis draws one. A cloud of 1024 of a hung
+towel's 5-10 thousand surface points leaves its feature to chance: on 59 simulated
+sequences by random points, leave-one-item-out, one draw named 45.8 % right and the mean of
+eight 61.0 %, at 8 x 22 ms of KnnNet.)"""
+
 GAP_M = 0.03
 """The gap across which a piece of the fused surface counts as part of the hanging garment
 (up to 3 cm, and more along a diagonal): the views of a swaying garment leave holes that
@@ -76,13 +83,20 @@ class HangingView:
 @dataclass
 class HangingCloud:
     """What :func:`fuse_hanging` saw: the fused surface (M, 3) m in the garment's frame, the
-    sampled cloud (1024, 3) (centred, unit ball) and milliseconds per step."""
+    clouds (draws, 1024, 3) sampled from it (each centred, in the unit ball) and milliseconds
+    per step."""
 
     surface: Points3
-    cloud: npt.NDArray[np.float32]
+    clouds: npt.NDArray[np.float32]
     timings_ms: dict[str, float] = field(default_factory=dict)
     refinement: Refinement | None = None
     """What the ICP refinement of the poses did, if it ran."""
+
+    @property
+    def cloud(self) -> npt.NDArray[np.float32]:
+        """The first of the clouds (1024, 3): one draw, as the thesis took (§6.1)."""
+        first: npt.NDArray[np.float32] = self.clouds[0]
+        return first
 
 
 def garment_views(views: Sequence[HangingView]) -> list[DepthView]:
@@ -127,13 +141,17 @@ def hanging_part(surface: Points3, gap_m: float = GAP_M) -> Points3:
 
 
 def fuse_hanging(views: Sequence[HangingView], rng: np.random.Generator,
-                 box: Box = HANGING_BOX, refine: bool = False) -> HangingCloud:
+                 box: Box = HANGING_BOX, refine: bool = False,
+                 draws: int = CLOUD_DRAWS) -> HangingCloud:
     """Fuse the views into a TSDF in the garment's frame, keep its zero crossings that hang
-    from the grip (:func:`hanging_part`), and sample the cloud KnnNet takes (thesis
-    §6.1). With ``refine``, the wrist's poses are first refined by ICP, frame to model, as
-    KinectFusion tracks its sensor (:func:`~domain.perception.pose_refinement.refine_poses`)."""
+    from the grip (:func:`hanging_part`), and sample ``draws`` clouds for KnnNet (thesis
+    §6.1, n points each, :data:`CLOUD_DRAWS`). With ``refine``, the wrist's poses are first
+    refined by ICP, frame to model, as KinectFusion tracks its sensor
+    (:func:`~domain.perception.pose_refinement.refine_poses`)."""
     if not views:
         raise InvalidInput("no views of the hanging garment")
+    if draws < 1:
+        raise InvalidInput(f"draw one cloud or more, not {draws}")
     start = time.perf_counter()
     posed = garment_views(views)
     refinement = None
@@ -148,11 +166,11 @@ def fuse_hanging(views: Sequence[HangingView], rng: np.random.Generator,
     fused = time.perf_counter()
     surface = hanging_part(surface_points(volume))
     extracted = time.perf_counter()
-    cloud = sample_cloud(surface, rng)
+    clouds = np.stack([sample_cloud(surface, rng) for _ in range(draws)])
     done = time.perf_counter()
     timings.update({"fuse": (fused - started) * 1e3, "surface": (extracted - fused) * 1e3,
                     "sample": (done - extracted) * 1e3})
-    return HangingCloud(surface, cloud, timings, refinement)
+    return HangingCloud(surface, clouds, timings, refinement)
 
 
 class HangingClassifier:
@@ -170,12 +188,25 @@ class HangingClassifier:
         """The pooled features (B, 512) of ``clouds`` (B, N, 3)."""
         return cloud_features(self.net, clouds)
 
-    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
-        """The category of one cloud (N, 3) and every category's probability."""
-        probabilities = self.svm.probabilities(self.features(cloud[None]))[0]
+    def classify(self, clouds: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        """The category of one garment, from the clouds (draws, N, 3) drawn from its surface
+        (or one cloud (N, 3)), and every category's probability: the SVM of §6.7 on the mean
+        of their pooled features (:func:`garment_feature`)."""
+        feature = garment_feature(self.net, clouds)
+        probabilities = self.svm.probabilities(feature[None])[0]
         best = int(np.argmax(probabilities))
         return self.svm.classes[best], {c: float(p) for c, p in
                                         zip(self.svm.classes, probabilities, strict=True)}
+
+
+def garment_feature(net: KnnNet, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """One garment's feature (512,): the mean of the pooled features (thesis eq. 6.8) of the
+    clouds (draws, N, 3) drawn from its surface, or of one cloud (N, 3)."""
+    clouds = np.asarray(clouds, dtype=np.float32)
+    if clouds.ndim == 2:
+        clouds = clouds[None]
+    out: npt.NDArray[np.float32] = cloud_features(net, clouds).mean(axis=0)
+    return out
 
 
 def cloud_features(net: KnnNet, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:

@@ -261,7 +261,7 @@ class ClassifyStage:
         ctx.save(state)
         seen = fuse_hanging(views, np.random.default_rng(config.seed + n), refine=config.icp)
         begun = time.perf_counter()
-        category, probabilities = classifier.classify(seen.cloud)
+        category, probabilities = classifier.classify(seen.clouds)
         timings = dict(seen.timings_ms, classify=(time.perf_counter() - begun) * 1e3)
         # The lowest point, in the world, as the garment hangs now, the wrist turned back.
         garment_to_world = pose_matrix(arm.state().tcp) @ GARMENT_IN_TOOL

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from app.cli import cli
 from app.hanging_files import POSES_FILE
 from domain.perception.garment_svm import GarmentSvm, fit_svm
-from domain.perception.hanging import cloud_features, fuse_hanging
+from domain.perception.hanging import fuse_hanging, garment_feature
 from domain.perception.network_weights import shipped_knnnet
 from tests.support.hanging_scenes import BOX, ball, stick, views, write_views
 
@@ -22,14 +22,14 @@ runner = CliRunner()
 def test_a_hanging_shape_is_named_from_its_views(tmp_path):
     net, _ = shipped_knnnet()
     rng = np.random.default_rng(0)
-    clouds, labels, items = [], [], []
+    features, labels, items = [], [], []
     for name, shape in (("ball", ball), ("stick", stick)):
         for radius in (0.06, 0.08, 0.1):  # three items of each
             seen = fuse_hanging(views(20.0, shape(radius)), rng, BOX)
-            clouds.append(seen.cloud)
+            features.append(garment_feature(net, seen.clouds))
             labels.append(name)
             items.append(f"{name}-{radius}")
-    svm, _ = fit_svm(cloud_features(net, np.stack(clouds)), np.array(labels), np.array(items))
+    svm, _ = fit_svm(np.stack(features), np.array(labels), np.array(items))
     (tmp_path / "svm.json").write_text(json.dumps(svm.to_json()))
     folder = write_views(tmp_path / "views", views(10.0, stick(0.07)))
     result = runner.invoke(cli, ["perceive", "hanging", "--views", str(folder),

@@ -21,6 +21,7 @@ from domain.garments import GarmentCategory
 from domain.geometry import Pose
 from domain.jobs import Job, Scenario, Stage
 from domain.outcomes import OutcomeKind, StageOutcome
+from domain.perception.hanging import CLOUD_DRAWS
 from domain.planning.wrist_turn import pose_matrix, turned, yaw_between
 from state_machine.context import ClassifySettings, CloudClassifier, StageContext, StageSettings
 from state_machine.stages.classify import ClassifyStage
@@ -38,8 +39,8 @@ class Scripted(CloudClassifier):
         self.answers = list(answers)
         self.clouds: list[npt.NDArray[np.float32]] = []
 
-    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
-        self.clouds.append(cloud)
+    def classify(self, clouds: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        self.clouds.append(clouds)
         answer = self.answers.pop(0)
         return max(answer, key=lambda c: answer[c]), answer
 
@@ -102,10 +103,11 @@ def test_a_sure_look_turns_the_wrist_through_every_view_and_names_the_garment() 
     assert turns[0][0] is None
     for (_, end), (start, _) in itertools.pairwise(turns):
         assert start == end
-    # The fused cloud went to the classifier: 1024 points in the unit ball.
-    (cloud,) = classifier.clouds
-    assert cloud.shape == (1024, 3)
-    assert np.linalg.norm(cloud, axis=1).max() <= 1.0 + 1e-6
+    # The clouds drawn from the fused surface went to the classifier: 1024 points each, in
+    # the unit ball.
+    (clouds,) = classifier.clouds
+    assert clouds.shape == (CLOUD_DRAWS, 1024, 3)
+    assert np.linalg.norm(clouds, axis=2).max() <= 1.0 + 1e-6
     # Nothing let go; the free arm never moved.
     assert run.world.log == []
     assert run.world.arms["left"].count("execute") == 0

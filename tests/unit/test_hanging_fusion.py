@@ -30,6 +30,29 @@ def test_the_hung_ball_is_fused_whole_and_what_stood_still_is_carved_away():
     assert set(seen.timings_ms) == {"fuse", "surface", "sample"}
 
 
+def test_several_clouds_are_drawn_from_one_surface_and_their_features_averaged():
+    from domain.perception.hanging import CLOUD_DRAWS, cloud_features, garment_feature
+    from domain.perception.network_weights import shipped_knnnet
+
+    seen = fuse_hanging(views(), np.random.default_rng(0), BOX)
+    assert seen.clouds.shape == (CLOUD_DRAWS, 1024, 3)
+    assert np.array_equal(seen.cloud, seen.clouds[0])
+    # Each is a draw of its own, centred and in the unit ball.
+    assert not np.array_equal(seen.clouds[0], seen.clouds[1])
+    assert np.abs(seen.clouds.mean(axis=1)).max() < 1e-5
+    assert np.linalg.norm(seen.clouds, axis=2).max(axis=1) == pytest.approx(1.0)
+    net, _ = shipped_knnnet()
+    each = cloud_features(net, seen.clouds)
+    assert garment_feature(net, seen.clouds) == pytest.approx(each.mean(axis=0), abs=1e-6)
+    assert garment_feature(net, seen.cloud) == pytest.approx(each[0], abs=1e-6)
+    # Two draws of one surface differ less than the ball does from a stick.
+    assert np.linalg.norm(each[0] - each[1]) < np.linalg.norm(each[0]) / 2
+    one = fuse_hanging(views(), np.random.default_rng(0), BOX, draws=1)
+    assert one.clouds.shape == (1, 1024, 3)
+    with pytest.raises(InvalidInput):
+        fuse_hanging(views(), np.random.default_rng(0), BOX, draws=0)
+
+
 def test_refining_exact_poses_by_icp_leaves_them_and_the_ball_as_they_were():
     # Only the garment is aligned: the stationary ball and the wall, swept round its frame,
     # would drag every view after them.

@@ -109,9 +109,12 @@ def test_the_sim_mesh_default_matches_the_simulator():
     assert Settings().sim.mesh_vertices == DEFAULT_MESH_VERTICES
 
 
-def test_with_no_garment_svm_the_classify_stage_says_so_when_it_is_used(tmp_path):
+def test_with_no_garment_svm_the_classify_stage_says_so_when_it_is_used(tmp_path,
+                                                                         monkeypatch):
     from app.bootstrap import classify_settings
     from domain.errors import WeightsUnavailable
+
+    monkeypatch.setattr("app.hanging_files.SHIPPED_SVM", "no_such_svm.json")
 
     settings = load_settings(write(tmp_path, "[stages.classify]\nmin_confidence = 0.7\n"),
                              environ={})
