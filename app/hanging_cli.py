@@ -121,8 +121,16 @@ def train_svm_cmd(dataset: DatasetOpt,
         svm, scores = train_svm(samples, features)
     except Exception as exc:
         raise _fail(exc) from None
+    manifest = dataset / "dataset.json"
+    made = [s for s in samples if s.name not in set(failed)]
     provenance = {"command": "foldcell " + shlex.join(sys.argv[1:]),
-                  "dataset": str(dataset), "sequences": len(samples) - len(failed),
+                  "dataset": str(dataset),
+                  "dataset_made_by": json.loads(manifest.read_text()).get("made_by")
+                  if manifest.is_file() else None,
+                  "sequences": len(made),
+                  "sequences_by_grasp": {g: sum(s.grasp == g for s in made)
+                                         for g in sorted({s.grasp for s in made})},
+                  "items": len({s.item for s in made}),
                   "weights": "shipped" if weights is None else str(weights), "icp": icp}
     save_svm(svm, scores, out, provenance)
     console.print(f"C = {svm.c} (leave-one-item-out accuracy {scores[svm.c]:.1%}) · {out}",
