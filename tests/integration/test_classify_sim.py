@@ -21,6 +21,7 @@ from adapters.sim.config import SimConfig
 from domain.garments import GarmentCategory
 from domain.jobs import Job, Scenario, Stage
 from domain.outcomes import OutcomeKind
+from domain.perception.hanging import CLOUD_DRAWS
 from state_machine.context import ClassifySettings, CloudClassifier, StageContext, StageSettings
 from state_machine.stages.classify import ClassifyStage
 from tests.unit.fakes import MemoryArtifacts
@@ -37,8 +38,8 @@ class Sure(CloudClassifier):
         self.clouds: list[npt.NDArray[np.float32]] = []
         self.lowest_vertex: list[npt.NDArray[np.float64]] = []
 
-    def classify(self, cloud: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
-        self.clouds.append(cloud)
+    def classify(self, clouds: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
+        self.clouds.append(clouds)
         cloth = self.sim.workspace.garments[0].vertices(self.sim.world)
         self.lowest_vertex.append(cloth[np.argmin(cloth[:, 2])])
         return "shorts", {"shorts": 0.9, "towel": 0.1}
@@ -83,5 +84,5 @@ def test_a_look_turns_the_held_garment_and_finds_its_lowest_point(sim: SimCell) 
     print("lowest found", lowest, "the cloth's lowest vertex", truth)
     assert abs(lowest[2] - truth[2]) < 0.03
     assert np.linalg.norm(lowest[:2] - truth[:2]) < 0.1
-    (cloud,) = classifier.clouds
-    assert cloud.shape == (1024, 3)
+    (clouds,) = classifier.clouds
+    assert clouds.shape == (CLOUD_DRAWS, 1024, 3)
