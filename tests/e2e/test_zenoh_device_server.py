@@ -97,7 +97,13 @@ def test_with_authentication_a_wrong_password_gets_no_reply(tmp_path: Path) -> N
         with refused.start() as service:
             with pytest.raises(HarnessError):
                 wait_alive(service, timeout=5.0)
+            # The worker lists its devices once its cell is built; with a refused login
+            # that can take longer than the 5 s waited above.
+            deadline = time.monotonic() + 30
             cell = service.client.get("/cell").json()
+            while not cell["devices"] and time.monotonic() < deadline:
+                time.sleep(0.5)
+                cell = service.client.get("/cell").json()
             assert cell["devices"]
             assert not any(d["alive"] for d in cell["devices"]), cell
         allowed = zenoh_service(tmp_path / "allowed", devices.endpoint,
