@@ -122,7 +122,8 @@ def train_svm_cmd(dataset: DatasetOpt,
     except Exception as exc:
         raise _fail(exc) from None
     manifest = dataset / "dataset.json"
-    made = [s for s in samples if s.name not in set(failed)]
+    not_fused = set(failed)
+    made = [s for s in samples if s.name not in not_fused]
     provenance = {"command": "foldcell " + shlex.join(sys.argv[1:]),
                   "dataset": str(dataset),
                   "dataset_made_by": json.loads(manifest.read_text()).get("made_by")

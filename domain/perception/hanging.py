@@ -184,10 +184,6 @@ class HangingClassifier:
         self.net = net.eval()
         self.svm = svm
 
-    def features(self, clouds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        """The pooled features (B, 512) of ``clouds`` (B, N, 3)."""
-        return cloud_features(self.net, clouds)
-
     def classify(self, clouds: npt.NDArray[np.float32]) -> tuple[str, dict[str, float]]:
         """The category of one garment, from the clouds (draws, N, 3) drawn from its surface
         (or one cloud (N, 3)), and every category's probability: the SVM of §6.7 on the mean
