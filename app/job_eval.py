@@ -41,7 +41,7 @@ from domain.perception.fold_check import iou
 from domain.perception.folded_model import fold_polygon
 from domain.planning.fold_plans import fold_count, fold_options
 from domain.planning.gfold import signed_distance
-from domain.ports import EventNotifier, Workspace
+from domain.ports import EventNotifier, JobRepository, Workspace
 from state_machine.lifecycle import JobLifecycle
 from state_machine.runner import JobRunner
 from state_machine.signals import Wakeup
@@ -95,6 +95,9 @@ class JobScore:
     cause: str | None = None
     attempts: list[str] = field(default_factory=list)
     """Why each attempt of the fold stage ended, when not in success."""
+    fold_ious: list[float | None] = field(default_factory=list)
+    """IoU with the ideal silhouette after each fold, as the stage next looked at the cloth
+    (None: a fold not scored); the last is the final IoU of a job that finished."""
 
     @property
     def success(self) -> bool:
@@ -108,7 +111,8 @@ class JobScore:
                                      else round(self.landmark_error_m, 4)),
                 "folds": self.folds, "wall_s": round(self.wall_s, 2),
                 "perception_s": round(self.perception_s, 3), "message": self.message,
-                "attempts": self.attempts}
+                "attempts": self.attempts,
+                "fold_ious": [None if v is None else round(v, 3) for v in self.fold_ious]}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> JobScore:
@@ -118,7 +122,8 @@ class JobScore:
                    wall_s=float(data["wall_s"]), perception_s=float(data["perception_s"]),
                    folds=int(data["folds"]), iou=data.get("iou"),
                    landmark_error_m=data.get("landmark_error_m"), cause=data.get("cause"),
-                   attempts=list(data.get("attempts", [])))
+                   attempts=list(data.get("attempts", [])),
+                   fold_ious=list(data.get("fold_ious", [])))
 
 
 @dataclass
@@ -174,9 +179,39 @@ class EvalReport:
 
 # -- the in-process service ---------------------------------------------------------------
 
-class _Quiet(EventNotifier):
+class FoldScorer(EventNotifier):
+    """Scores the garment after each fold, as the fold stage looks at it (for evaluation
+    only: it reads the simulator's ground truth and the stage's committed progress, and the
+    stage never sees what it finds).
+
+    The stage stores a view of the cloth, which it announces, each time it has settled a
+    fold; at that moment nothing moves, so the silhouette is the fold's result."""
+
+    def __init__(self, repo: JobRepository, sim: SimCell,
+                 workspace: RecordingWorkspace) -> None:
+        self.repo, self.sim, self.workspace = repo, sim, workspace
+        self.ious: dict[int, float] = {}
+
+    def reset(self) -> None:
+        self.ious = {}
+
     def notify(self, job_id: str | None) -> None:
-        pass
+        if job_id is None or self.workspace.start is None:
+            return
+        try:
+            record = self.repo.get(job_id).stages.get(Stage.FOLD)
+            state = {} if record is None else record.progress.get("stage", {})
+            done = int(state.get("done", 0)) if isinstance(state, dict) else 0
+            if done < 1 or done in self.ious or "pending" in state:
+                return
+            self.ious[done] = score(self.sim, self.workspace.start,
+                                    state.get("options", []), folds=done)[0]
+        except FoldcellError:  # a notifier never raises: the fold just goes unscored
+            return
+
+    def per_fold(self) -> list[float | None]:
+        """The IoU after folds 1, 2, ... up to the last one scored."""
+        return [self.ious.get(k) for k in range(1, max(self.ious, default=0) + 1)]
 
 
 class RecordingWorkspace(Workspace):
@@ -206,16 +241,18 @@ def garment_start(sim: SimCell) -> GarmentStart:
 
 # -- scoring --------------------------------------------------------------------------------
 
-def ideal_fold(start: GarmentStart, options: Sequence[int] = ()
+def ideal_fold(start: GarmentStart, options: Sequence[int] = (), folds: int | None = None
                ) -> tuple[Points2, dict[str, npt.NDArray[np.float64]]]:
-    """The mesh's vertices (V, 2) and the landmarks after the category's folds, planned on
-    the true landmarks and made virtually (each fold mirrors its folded side). ``options``:
-    which of :func:`fold_options` the cell made at each fold (the first by default)."""
+    """The mesh's vertices (V, 2) and the landmarks after the category's folds (the first
+    ``folds`` of them; all by default), planned on the true landmarks and made virtually
+    (each fold mirrors its folded side). ``options``: which of :func:`fold_options` the cell
+    made at each fold (the first by default)."""
     cat = start.category
     names = list(LANDMARKS[cat])
     poly = np.array([start.landmarks[n][:2] for n in names])
     xy = start.xy.copy()
-    for k in range(fold_count(cat)):
+    count = fold_count(cat) if folds is None else min(folds, fold_count(cat))
+    for k in range(count):
         choices = fold_options(cat, k, names, poly)
         fold = choices[min(options[k], len(choices) - 1) if k < len(options) else 0]
         d = fold.direction
@@ -264,11 +301,11 @@ def silhouette_area(xy: Points2, triangles: npt.NDArray[np.int64]) -> float:
     return float(np.count_nonzero(silhouettes([xy], triangles)[0])) * RASTER_M**2
 
 
-def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
-          ) -> tuple[float, float]:
+def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = (),
+          folds: int | None = None) -> tuple[float, float]:
     """(IoU with the ideal folded silhouette, mean landmark error in metres) of the garment
-    as it lies now, ``options`` as in :func:`ideal_fold`."""
-    ideal_xy, ideal_marks = ideal_fold(start, options)
+    as it lies now, ``options`` and ``folds`` as in :func:`ideal_fold`."""
+    ideal_xy, ideal_marks = ideal_fold(start, options, folds)
     now = sim.workspace.garments[0].vertices(sim.world)[:, :2]
     errors = [float(np.linalg.norm(now[v] - ideal_marks[n]))
               for n, v in start.vertex_of.items()]
@@ -301,15 +338,17 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
             cell.workspace = workspace
             wakeup = Wakeup()
             link = InProcessLink(cell, wakeup)
+            scorer = FoldScorer(repo, sim, workspace)
             lifecycle = JobLifecycle(cell=cell.name, repo=repo,
                                      registry=build_registry(settings), clock=SystemClock(),
-                                     notifier=_Quiet(), worker=link)
+                                     notifier=scorer, worker=link)
             runner = JobRunner(lifecycle=lifecycle, cell=cell, artifacts=artifacts,
                                stage_settings=stage_settings(settings), wakeup=wakeup)
             link.runner = runner
             for i in range(count):
                 category = categories[i % len(categories)]
                 job, _ = lifecycle.submit(scenario, [category], seed + i)
+                scorer.reset()
                 t0 = time.perf_counter()
                 runner.run(job.id)
                 wall = time.perf_counter() - t0
@@ -325,7 +364,8 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                     perception_s=(float(m.get("perception_s", 0.0))
                                   + float(m.get("planning_s", 0.0))),
                     folds=int(m.get("folds", 0)),
-                    attempts=[f"{a['outcome_code']}: {a['message']}" for a in attempts])
+                    attempts=[f"{a['outcome_code']}: {a['message']}" for a in attempts],
+                    fold_ious=scorer.per_fold())
                 if workspace.start is not None and job.status is JobStatus.DONE:
                     try:
                         made = record.progress.get("stage", {}).get("options", [])
@@ -350,8 +390,8 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
 
 
 def tables(report: EvalReport) -> list[Table]:
-    """The analogue of thesis Table 4.2 (successes per category), the failure causes, and
-    the time per job."""
+    """The analogue of thesis Table 4.2 (successes per category), the failure causes, the
+    IoU fold by fold (where the log has it), and the time per job."""
     data = report.to_json()
     per = Table(title=f"{data['overall']['total']} jobs: success (final IoU >= {SUCCESS_IOU})")
     for col in ("category", "success", "total", "rate", "mean IoU", "mean landmark error (cm)"):
@@ -368,10 +408,22 @@ def tables(report: EvalReport) -> list[Table]:
     causes.add_column("jobs")
     for cause, n in sorted(data["overall"]["failures"].items(), key=lambda kv: -kv[1]):
         causes.add_row(cause, str(n))
+    most = max((len(j.fold_ious) for j in report.jobs), default=0)
+    by_fold = Table(title="IoU after each fold (mean over the jobs scored there; n)")
+    by_fold.add_column("category")
+    for k in range(1, most + 1):
+        by_fold.add_column(f"fold {k}")
+    for cat, jobs in [*report.by_category().items(), ("all", report.jobs)]:
+        cells = []
+        for k in range(most):
+            seen = [v for j in jobs if k < len(j.fold_ious)
+                    and (v := j.fold_ious[k]) is not None]
+            cells.append(f"{np.mean(seen):.2f} ({len(seen)})" if seen else "-")
+        by_fold.add_row(cat, *cells)
     timing = Table(title="time per job")
     for col in ("mean wall (s)", "perception and planning share"):
         timing.add_column(col)
     share = data["perception_share"]
     timing.add_row(f"{data['mean_wall_s']:.1f}" if data["mean_wall_s"] is not None else "-",
                    f"{100 * share:.1f} %" if share is not None else "-")
-    return [per, causes, timing]
+    return [per, causes, *([by_fold] if most else []), timing]
