@@ -148,8 +148,12 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         surface_z = [float(np.nanmax(surface_z)) if np.isfinite(surface_z).any()
                      else float("nan")]
     names = assign_arms(grasps, swap=swap)
+    # Two hands near each other hold their grasps with the hand's narrow side towards the
+    # other hand (the tool's x axis along the line between the grasps): the fingers close
+    # across it, and the hands' width, 30 cm at the cell's scale, lies along the fold.
+    side_by_side = len(grasps) == 2 and close_grasps(fold)
     out = []
-    for arm, g, z in zip(names, grasps, surface_z, strict=True):
+    for k, (arm, g, z) in enumerate(zip(names, grasps, surface_z, strict=True)):
         height = float(max(z, 0.0)) if np.isfinite(z) and z <= MAX_SURFACE_M else 0.0
         offset = float(np.dot(g - fold.start, normal))  # signed distance from the axis
         towards_axis = -np.sign(offset) * normal
@@ -160,7 +164,16 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         path = gfold_waypoints(grasp, axis_point, np.append(direction, 0.0), peak,
                                end_lift_m=thickness_m)[1:]
         away = np.append(-towards_axis, 0.0)
-        orientations = tuple(tilted(q, t) for t in TILTS_RAD
-                             for q in approach_orientations(ORIENTATIONS, towards=away))
+        yaws = approach_orientations(ORIENTATIONS, towards=away)
+        if side_by_side:
+            other = np.append(grasps[1 - k] - g, 0.0)
+            first = approach_orientations(ORIENTATIONS, towards=other)
+            yaws = first + [q for q in yaws if not any(_same(q, f) for f in first)]
+        orientations = tuple(tilted(q, t) for t in TILTS_RAD for q in yaws)
         out.append(ArmFold(arm, grasp, path, orientations))
     return out
+
+
+def _same(a: Quaternion, b: Quaternion) -> bool:
+    """Whether two unit quaternions are one orientation (q and -q are)."""
+    return abs(sum(x * y for x, y in zip(a, b, strict=True))) > 1.0 - 1e-9

@@ -206,13 +206,24 @@ def _leg_over_leg(names: tuple[str, ...], poly: Polygon) -> Fold:
                         _at(names, poly, "right-leg-outer"), "one leg over the other", grasps)
 
 
-def _bottoms_in_half(label: str, *, after: int | None = None) -> Planner:
+def _bottoms_in_half(label: str, *, after: int | None = None,
+                     reverse: bool = False) -> Planner:
     """A folded pair of shorts or pants in half along its length: the end farthest from the
     waist brought up onto it, held at its two corners. ``after``: the fold whose crease is
     now that end (pants folded in half again): the axis is then parallel to that crease,
     halfway between it and the outline's farthest point from it, and the crease's ends are
     held. That holds whether or not the halved legs' hem left the waist's corners on the
-    outline (a hem mirrored a little past them drops ``top-left`` from the folded model)."""
+    outline (a hem mirrored a little past them drops ``top-left`` from the folded model).
+
+    ``reverse``: the same axis, the other end brought over (the waist's corners held, or,
+    after a crease, the two corners farthest from it: the open end). Seen from above a
+    halved strip is the mirror image of itself whichever end goes over, so the waist over
+    is the alternative for a garment lying where the arms cannot both take the legs' end
+    (one arm holding the middle of that end had left a pair of pants at IoU 0.68 against the
+    ideal, 0.90 before the fold). Pants in half again are held at the open end first, as a
+    folded towel is: a gripper there pinches every layer, and at the crease's ends it caught
+    fewer (measured on one pair, seed 62: 2-3 layers against 1-2, and the fold's IoU 0.81
+    against 0.68-0.70); the crease over onto it is the alternative."""
 
     def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
         if after is not None:
@@ -222,14 +233,21 @@ def _bottoms_in_half(label: str, *, after: int | None = None) -> Planner:
             normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
             reach = (poly - crease) @ normal
             depth = reach[np.argmax(np.abs(reach))]
-            return _axis_across(names, poly, crease + 0.5 * depth * normal, along, crease,
-                                label, ends)
-        waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
+            if not reverse:
+                return _axis_across(names, poly, crease + 0.5 * depth * normal, along, crease,
+                                    label, ends)
+            far = np.argsort(-reach * np.sign(depth))[:2]
+            return _axis_across(names, poly, crease + 0.5 * depth * normal, along,
+                                poly[far[0]], label, (poly[far[0]], poly[far[1]]))
+        waist_ends = (_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
+        waist = _mid(*waist_ends)
         far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]
         end = _mid(poly[far[0]], poly[far[1]])
         length = waist - end
         middle = _mid(waist, end)
         direction = np.array([-length[1], length[0]])
+        if reverse:
+            return _axis_across(names, poly, middle, direction, waist, label, waist_ends)
         return _axis_across(names, poly, middle, direction, end, label,
                             (poly[far[0]], poly[far[1]]))
 
@@ -344,7 +362,7 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
                             _half_across_longer("in half again")),
     GarmentCategory.SHORTS: (_leg_over_leg, _bottoms_in_half("in half")),
     GarmentCategory.PANTS: (_leg_over_leg, _bottoms_in_half("in half"),
-                            _bottoms_in_half("in half again", after=2)),
+                            _bottoms_in_half("in half again", after=2, reverse=True)),
     GarmentCategory.TSHIRT: (_side_with_sleeve("right", "right side with sleeve"),
                              _side_with_sleeve("left", "left side with sleeve"),
                              _bottom_over_top()),
@@ -360,5 +378,8 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
 _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
     GarmentCategory.TOWEL: {0: (_half_across_longer("in half across", shorter=True),),
                             1: (_half_across_longer("in half again, across", shorter=True),)},
+    GarmentCategory.SHORTS: {1: (_bottoms_in_half("in half, waist over", reverse=True),)},
+    GarmentCategory.PANTS: {1: (_bottoms_in_half("in half, waist over", reverse=True),),
+                            2: (_bottoms_in_half("in half again, crease over", after=2),)},
 }
 """Per category and fold: the alternatives :func:`fold_options` offers after the first."""

@@ -317,23 +317,27 @@ class FoldStage:
         frame = view.frame
         t0 = time.perf_counter()
         error: FoldcellError | None = None
+        surfaces = [list(heights_at(frame, world_to_pixels(
+            np.stack(fold.grasps), frame.intrinsics, frame.camera_to_world)))
+            for fold, _ in options]
         try:
-            for option, (fold, pending) in enumerate(options):
-                grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
-                                           frame.camera_to_world)
-                surface = list(heights_at(frame, grasp_px))
-                # Both arms for two grasp points, however near (checked together below);
-                # one arm at their middle only when two cannot.
-                merges = (False, True) if close_grasps(fold) else (False,)
-                for merge, swap in itertools.product(merges, (False, True)):
-                    parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
-                                      merge=merge)
-                    try:
-                        motion = self._plan_parts(ctx, parts)
-                    except (PlanningFailed, IkFailed) as exc:
-                        error = exc
+            # Both arms for two grasp points, however near (checked together below), in
+            # every option before one arm at their middle in any: one hand pinching the
+            # middle of a pair of pants' hem had left its fold at IoU 0.68 against the
+            # ideal, where the reversed fold, the waist over, is two hands' work.
+            for merge in (False, True):
+                for option, (fold, pending) in enumerate(options):
+                    if merge and not close_grasps(fold):
                         continue
-                    return fold, {**pending, "option": option}, motion
+                    for swap in (False, True):
+                        parts = arm_folds(fold, surfaces[option], thickness_m=LAYER_LIFT_M,
+                                          swap=swap, merge=merge)
+                        try:
+                            motion = self._plan_parts(ctx, parts)
+                        except (PlanningFailed, IkFailed) as exc:
+                            error = exc
+                            continue
+                        return fold, {**pending, "option": option}, motion
         finally:
             timer.planning_s += time.perf_counter() - t0
         assert error is not None

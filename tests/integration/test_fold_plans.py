@@ -12,7 +12,7 @@ from adapters.sim.outlines import sample_outline
 from domain.errors import PlanningFailed
 from domain.garments import LANDMARKS, GarmentCategory
 from domain.perception.folded_model import fold_polygon
-from domain.planning.fold_plans import Fold, fold_count, plan_fold
+from domain.planning.fold_plans import Fold, fold_count, fold_options, plan_fold
 
 CM = 0.01
 
@@ -101,22 +101,33 @@ def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCateg
         # Square to the length, halfway between the far end and the waist.
         assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
         assert _off_axis(fold, (waist + end) / 2) < CM
-        assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
+        if s == 2:  # the legs' end brought up onto the waist, held at its corners
+            assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
+        else:  # pants in half again: the open end over onto the crease, held at its corners
+            assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, _open_end(names, poly)))
         names, poly = _fold(names, poly, fold, s)
+
+
+def _open_end(names: list[str], poly: np.ndarray) -> np.ndarray:
+    """The two vertices of a pair of pants folded in half farthest from the crease."""
+    ends = [_at(names, poly, "fold-2-start"), _at(names, poly, "fold-2-end")]
+    crease = Fold("crease", (), ends[0], ends[1])
+    return poly[np.argsort([_off_axis(crease, p) for p in poly])[-2:]]
 
 
 def test_pants_fold_in_half_again_without_their_waist_corner_on_the_outline() -> None:
     # The halved legs' hem may lie a little past the waist's corner, and the folded model
-    # then has no "top-left": the third fold goes by the second fold's crease instead.
+    # then has no "top-left": the third fold goes by the second fold's crease instead (its
+    # axis parallel to it, and held at the open end's corners, farthest from it).
     names, poly = _pose(GarmentCategory.PANTS, 2)
     for s in (1, 2):
         names, poly = _fold(names, poly, plan_fold("pants", s - 1, names, poly), s)
     full = plan_fold("pants", 2, names, poly)
     keep = [i for i, n in enumerate(names) if n != "top-left"]
     fold = plan_fold("pants", 2, [names[i] for i in keep], poly[keep])
-    crease = [_at(names, poly, "fold-2-start"), _at(names, poly, "fold-2-end")]
-    assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, crease))
-    assert sorted(map(tuple, full.grasps)) == sorted(map(tuple, crease))
+    assert sorted(map(tuple, full.grasps)) == sorted(map(tuple, _open_end(names, poly)))
+    assert sorted(map(tuple, fold.grasps)) == sorted(
+        map(tuple, _open_end([names[i] for i in keep], poly[keep])))
     assert _angle_deg(fold.direction, full.direction) < 3.0
     assert _off_axis(fold, full.start) < 2 * CM
 
@@ -207,3 +218,36 @@ def test_a_fold_placed_by_a_vertex_that_was_not_fitted_fails_clearly() -> None:
         plan_fold("tshirt", 1, names, poly)
     with pytest.raises(PlanningFailed, match="no 'fold-1-end'"):
         plan_fold("shirt", 2, names, poly)
+
+
+@pytest.mark.parametrize("category", [GarmentCategory.SHORTS, GarmentCategory.PANTS])
+def test_bottoms_may_be_folded_in_half_the_other_way_round(category: GarmentCategory) -> None:
+    # The alternative to bringing the legs' end up onto the waist: the waist over onto the
+    # legs' end, along the same axis, held at the waist's corners (and, for pants folded in
+    # half again, the crease over onto the open end, held at the crease's ends).
+    names, poly = _pose(category, 3)
+    names, poly = _fold(names, poly, plan_fold(category, 0, names, poly), 1)
+    for s in range(2, fold_count(category) + 1):
+        first, *others = fold_options(category, s - 1, names, poly)
+        assert len(others) == 1
+        other = others[0]
+        _check_ends(names, poly, other)
+        assert _angle_deg(other.direction, first.direction) < 1.0
+        assert _off_axis(other, first.start) < 1e-6
+        if s == 2:
+            waist = [_at(names, poly, "top-left"), _at(names, poly, "fold-1-start")]
+            assert sorted(map(tuple, other.grasps)) == sorted(map(tuple, waist))
+        else:  # pants in half again: the crease brought over onto the open end
+            crease = [_at(names, poly, "fold-2-start"), _at(names, poly, "fold-2-end")]
+            assert sorted(map(tuple, other.grasps)) == sorted(map(tuple, crease))
+        # The grasps lie on the other side of the one axis: what each way leaves seen from
+        # above is the mirror image of what the other leaves.
+        side = [np.sign(_side(first, g)) for g in first.grasps]
+        assert all(np.sign(_side(first, g)) == -side[0] for g in other.grasps)
+        names, poly = _fold(names, poly, first, s)
+
+
+def _side(fold: Fold, p: np.ndarray) -> float:
+    d = fold.direction
+    r = p - fold.start
+    return float(d[0] * r[1] - d[1] * r[0])

@@ -89,6 +89,33 @@ def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:
     assert not close_grasps(FOLD)
 
 
+def test_two_hands_near_each_other_turn_their_narrow_sides_towards_each_other() -> None:
+    # Grasps 20 cm apart along the axis: each hand is offered first with the tool's x axis
+    # along the line to the other grasp (its fingers closing across it), then the yaws any
+    # grasp gets; every yaw straight down and leaning.
+    close = Fold("narrow towel", (np.array([0.3, -0.1]), np.array([0.3, 0.1])),
+                 np.array([0.0, -0.1]), np.array([0.0, 0.1]))
+    parts = arm_folds(close, [0.0, 0.0], merge=False)
+    apart = arm_folds(FOLD, [0.0, 0.0])
+    for part in parts:
+        # 90° from the usual yaws; those 30° and 60° off it are among them already.
+        assert len(part.orientations) == (2 * ORIENTATIONS - 2) * len(TILTS_RAD)
+        assert len(set(part.orientations)) == len(part.orientations)
+        other = next(p for p in parts if p is not part).grasp - part.grasp
+        assert _tool_x(part.orientations[0])[:2] @ other[:2] == pytest.approx(
+            np.linalg.norm(other[:2]), rel=1e-6)
+    # Far apart, each hand keeps the yaws that point its tool away from the axis.
+    for part in apart:
+        assert len(part.orientations) == ORIENTATIONS * len(TILTS_RAD)
+        assert _tool_x(part.orientations[0])[:2] == pytest.approx([1.0, 0.0], abs=1e-6)
+
+
+def _tool_x(q: tuple[float, float, float, float]) -> np.ndarray:
+    """The tool's x axis in the world for the unit quaternion ``q`` (x, y, z, w)."""
+    x, y, z, w = q
+    return np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+
+
 def test_heights_and_grasps_must_pair_up() -> None:
     with pytest.raises(InvalidInput):
         arm_folds(FOLD, [0.0])

@@ -16,7 +16,7 @@ from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.fold_motion import ORIENTATIONS, TILTS_RAD
 from state_machine.context import StageContext, StageSettings
-from state_machine.stages.fold import FoldStage
+from state_machine.stages.fold import PAIRED_ORIENTATIONS, FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
 from tests.unit.fakes import MemoryArtifacts
 
@@ -32,9 +32,10 @@ def perception() -> SpreadPerception:
 class Run:
     """One cell, one towel job, and the stage's committed progress between attempts."""
 
-    def __init__(self, perception: SpreadPerception, *, holding: bool = True) -> None:
+    def __init__(self, perception: SpreadPerception, *, holding: bool = True,
+                 towel: list[tuple[float, float]] = TOWEL) -> None:
         self.arms = {n: FoldingArm(n, holding=holding) for n in ("left", "right")}
-        self.world = TableWorld(TOWEL, self.arms)
+        self.world = TableWorld(towel, self.arms)
         for arm in self.arms.values():
             arm.world = self.world
         self.cell = Cell("cell-1", "fake", cameras={"top": self.world},
@@ -185,8 +186,9 @@ def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception)
 def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
         perception) -> None:
     # Every pairing with the first arm's first orientation meets (all the second arm's
-    # orientations), then four more with its second: the pair after those is kept.
-    run = Run(perception)
+    # orientations), then four more with its second: the pair after those is kept. (A towel
+    # whose grasps lie 40 cm apart: nearer, each hand gets more orientations, see below.)
+    run = Run(perception, towel=[(-0.25, -0.2), (0.25, -0.2), (0.25, 0.2), (-0.25, 0.2)])
     orientations = ORIENTATIONS * len(TILTS_RAD)
     run.world.together_refused = orientations + 4
     assert run.attempt().kind is OutcomeKind.SUCCESS
@@ -194,3 +196,22 @@ def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
     counts = {arm: first_fold.count(arm) for arm in set(first_fold)}
     # The second arm's orientations were planned once each, not again for the first's second.
     assert sorted(counts.values()) == [2, orientations]
+
+
+def test_two_arms_in_another_fold_come_before_one_arm_at_the_middle(perception) -> None:
+    # A narrow towel: its first fold holds the two corners of a 24 cm side, near enough for
+    # one hand at their middle. Where the arms cannot take them together (every pairing
+    # refused), the other way of folding it in half, both corners 50 cm apart, is planned
+    # with both arms before one arm pinches the middle of the narrow side.
+    narrow = [(-0.25, -0.2), (0.25, -0.2), (0.25, 0.04), (-0.25, 0.04)]
+    run = Run(perception, towel=narrow)
+    swaps = 2
+    side_by_side = (2 * ORIENTATIONS - 2) * len(TILTS_RAD)  # the second arm's orientations
+    run.world.together_refused = swaps * PAIRED_ORIENTATIONS * side_by_side
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.together_refused == 0
+    assert run.saved["options"][0] == 1  # the alternative fold, across the shorter sides
+    first = next(c for c in run.commits if "pending" in c)["pending"]
+    assert first["option"] == 1
+    assert all(a.count("close_gripper") >= 1 for a in run.arms.values())
