@@ -321,23 +321,21 @@ class FoldStage:
             np.stack(fold.grasps), frame.intrinsics, frame.camera_to_world)))
             for fold, _ in options]
         try:
-            # Both arms for two grasp points, however near (checked together below), in
-            # every option before one arm at their middle in any: one hand pinching the
-            # middle of a pair of pants' hem had left its fold at IoU 0.68 against the
-            # ideal, where the reversed fold, the waist over, is two hands' work.
-            for merge in (False, True):
-                for option, (fold, pending) in enumerate(options):
-                    if merge and not close_grasps(fold):
+            for option, (fold, pending) in enumerate(options):
+                # Both arms for two grasp points, however near (checked together below); one
+                # arm at their middle when two cannot, before the next option: a towel's
+                # strip folded end to end by one hand at its 26 cm end scored IoU 0.91, the
+                # alternative with two hands, across the strip again, 0.60 (seed 8).
+                merges = (False, True) if close_grasps(fold) else (False,)
+                for merge, swap in itertools.product(merges, (False, True)):
+                    parts = arm_folds(fold, surfaces[option], thickness_m=LAYER_LIFT_M,
+                                      swap=swap, merge=merge)
+                    try:
+                        motion = self._plan_parts(ctx, parts)
+                    except (PlanningFailed, IkFailed) as exc:
+                        error = exc
                         continue
-                    for swap in (False, True):
-                        parts = arm_folds(fold, surfaces[option], thickness_m=LAYER_LIFT_M,
-                                          swap=swap, merge=merge)
-                        try:
-                            motion = self._plan_parts(ctx, parts)
-                        except (PlanningFailed, IkFailed) as exc:
-                            error = exc
-                            continue
-                        return fold, {**pending, "option": option}, motion
+                    return fold, {**pending, "option": option}, motion
         finally:
             timer.planning_s += time.perf_counter() - t0
         assert error is not None

@@ -198,11 +198,12 @@ def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
     assert sorted(counts.values()) == [2, orientations]
 
 
-def test_two_arms_in_another_fold_come_before_one_arm_at_the_middle(perception) -> None:
+def test_one_arm_at_the_middle_comes_before_another_way_of_folding(perception) -> None:
     # A narrow towel: its first fold holds the two corners of a 24 cm side, near enough for
     # one hand at their middle. Where the arms cannot take them together (every pairing
-    # refused), the other way of folding it in half, both corners 50 cm apart, is planned
-    # with both arms before one arm pinches the middle of the narrow side.
+    # refused), one hand holds the middle of that side before the towel is folded the other
+    # way (both corners of a long side): folded so, a simulated towel's strip came out far
+    # thinner than its ideal (IoU 0.60, against 0.91 by one hand).
     narrow = [(-0.25, -0.2), (0.25, -0.2), (0.25, 0.04), (-0.25, 0.04)]
     run = Run(perception, towel=narrow)
     swaps = 2
@@ -211,7 +212,8 @@ def test_two_arms_in_another_fold_come_before_one_arm_at_the_middle(perception) 
     outcome = run.attempt()
     assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
     assert run.world.together_refused == 0
-    assert run.saved["options"][0] == 1  # the alternative fold, across the shorter sides
+    assert run.saved["options"][0] == 0  # the first fold, across the longer sides
+    # Its first fold was made by one arm (one gripper closed on its own).
     first = next(c for c in run.commits if "pending" in c)["pending"]
-    assert first["option"] == 1
-    assert all(a.count("close_gripper") >= 1 for a in run.arms.values())
+    assert first["option"] == 0
+    assert run.grasps() < 2 * run.world.folds_made
