@@ -115,19 +115,20 @@ def train_svm_cmd(dataset: DatasetOpt,
                   weights: WeightsOpt = None, icp: IcpOpt = False) -> None:
     """Train the garment SVM on all of a hanging data set (C by leave-one-item-out, §6.7)."""
     from app.hanging_eval import save_svm, train_svm
+    from app.perception_files import dataset_manifest
 
     try:
         samples, features, failed, _ = _features(dataset, weights, icp)
         svm, scores = train_svm(samples, features)
+        manifest = dataset_manifest(dataset)
     except Exception as exc:
         raise _fail(exc) from None
-    manifest = dataset / "dataset.json"
     not_fused = set(failed)
     made = [s for s in samples if s.name not in not_fused]
     provenance = {"command": "foldcell " + shlex.join(sys.argv[1:]),
                   "dataset": str(dataset),
-                  "dataset_made_by": json.loads(manifest.read_text()).get("made_by")
-                  if manifest.is_file() else None,
+                  "dataset_made_by": manifest.get("made_by")
+                  if isinstance(manifest, dict) else None,
                   "sequences": len(made),
                   "sequences_by_grasp": {g: sum(s.grasp == g for s in made)
                                          for g in sorted({s.grasp for s in made})},

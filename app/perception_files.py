@@ -92,13 +92,13 @@ def background_provenance(images: Sequence[Path], masks: Sequence[Path],
     args = " ".join([*(p.name for p in images), *(f"--mask {m.name}" for m in masks)])
     out: dict[str, Any] = {"learned_by": f"foldcell background learn {args} "
                                          f"--components {components}"}
-    manifest = _manifest(Path(images[0]).parent)
+    manifest = dataset_manifest(Path(images[0]).parent)
     if manifest is not None:
         out["dataset"] = manifest
     return out
 
 
-def _manifest(folder: Path) -> Any:
+def dataset_manifest(folder: Path) -> Any:
     """The ``dataset.json`` that ``foldcell sim dataset`` leaves in ``folder``, or None."""
     path = Path(folder) / "dataset.json"
     return read_json(path) if path.exists() else None
@@ -189,7 +189,7 @@ def learn_models(folder: Path, per_category: int = TRAIN_PER_CATEGORY
         names = LANDMARKS[GarmentCategory(cat)]
         polys = [np.array([s.landmarks[n] for n in names]) for s in group]
         models[cat] = learn_model(cat, polys)
-    manifest = _manifest(folder)
+    manifest = dataset_manifest(folder)
     provenance: dict[str, Any] = {
         "learned_by": f"foldcell models learn --dataset {folder} --per-category {per_category}",
         "samples": {c: [s.seed for s in g] for c, g in by_cat.items()},

@@ -317,19 +317,19 @@ class FoldStage:
         frame = view.frame
         t0 = time.perf_counter()
         error: FoldcellError | None = None
-        surfaces = [list(heights_at(frame, world_to_pixels(
-            np.stack(fold.grasps), frame.intrinsics, frame.camera_to_world)))
-            for fold, _ in options]
         try:
             for option, (fold, pending) in enumerate(options):
+                grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
+                                           frame.camera_to_world)
+                surface = list(heights_at(frame, grasp_px))
                 # Both arms for two grasp points, however near (checked together below); one
                 # arm at their middle when two cannot, before the next option: a towel's
                 # strip folded end to end by one hand at its 26 cm end scored IoU 0.91, the
                 # alternative with two hands, across the strip again, 0.60 (seed 8).
                 merges = (False, True) if close_grasps(fold) else (False,)
                 for merge, swap in itertools.product(merges, (False, True)):
-                    parts = arm_folds(fold, surfaces[option], thickness_m=LAYER_LIFT_M,
-                                      swap=swap, merge=merge)
+                    parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
+                                      merge=merge)
                     try:
                         motion = self._plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
