@@ -13,21 +13,26 @@ from tests.e2e.serve_harness import ServiceDir
 
 pytestmark = pytest.mark.slow
 CLI_TIMEOUT_S = 60
+WATCH_TIMEOUT_S = 300
+"""A watch lasts as long as its job. The stages here are the quick test ones, but the worker
+still lays out the real simulated scene first: a hanging garment settles under PyBullet's
+physics for about 30 s on a quiet machine, and took over 60 s in a loaded CI run."""
 
 
-def foldcell(svc: ServiceDir, *args: str) -> subprocess.CompletedProcess[str]:
+def foldcell(svc: ServiceDir, *args: str,
+             timeout: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
     """Run the `foldcell` console script with the service's config (URL and token from it)."""
     exe = Path(sys.executable).with_name("foldcell")  # the venv's console script
     return subprocess.run([str(exe), *args, "--config", str(svc.config)],
                           cwd=svc.directory, capture_output=True, text=True,
-                          timeout=CLI_TIMEOUT_S, check=False)
+                          timeout=timeout, check=False)
 
 
 def test_submit_watch_list_show_and_cell(tmp_path):
     svc = ServiceDir.create(tmp_path, steps=3, step_s=0.05)
     with svc.start():
         watched = foldcell(svc, "jobs", "submit", "hanging", "-g", "tshirt", "--seed", "7",
-                           "--watch")
+                           "--watch", timeout=WATCH_TIMEOUT_S)
         assert watched.returncode == 0, watched.stderr
         job_id = watched.stdout.splitlines()[0].strip()
         for stage in ("classify", "unfold", "spread", "fold"):
@@ -50,7 +55,8 @@ def test_watch_exits_nonzero_when_the_job_fails(tmp_path):
     svc = ServiceDir.create(tmp_path, steps=2, step_s=0.05,
                             extra_env={"FOLDCELL_TEST_FAIL_STAGE": "fold"})
     with svc.start():
-        watched = foldcell(svc, "jobs", "submit", "spread", "--watch")
+        watched = foldcell(svc, "jobs", "submit", "spread", "--watch",
+                           timeout=WATCH_TIMEOUT_S)
         assert watched.returncode == 1
         assert "fold_check_failed" in watched.stdout
 
