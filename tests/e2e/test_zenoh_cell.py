@@ -1,12 +1,12 @@
 """The cell over Zenoh (issue 7): ``foldcell serve`` with ``adapters = "zenoh"`` and
 ``foldcell device-server`` serving the simulated cell, two processes on loopback.
 
-- A ``spread`` towel job runs to ``done`` over Zenoh, and its first fitted landmarks are
-  those the in-process simulated cell gives for the same seed.
 - Killing the device server mid-fold (or freezing it, as a cut cable would) pauses the job
   within the liveliness lease plus 0.5 s, with ``device_unavailable`` and the device named;
   no arm command reaches the restarted server before the operator resumes, and the job then
-  finishes (3 kills and a freeze; ``scripts/fault_soak.py`` runs 20 kills).
+  finishes (a kill and a freeze; ``scripts/fault_soak.py`` runs 20 kills). The same
+  ``spread`` towel jobs show that a job runs to ``done`` over Zenoh, and that its first
+  fitted landmarks are those the in-process simulated cell gives for the same seed.
 - Killing the service mid-motion stops the arm it moved (the device server watches the
   controller's liveliness token), and the restarted service finishes the job.
 """
@@ -79,42 +79,21 @@ def expected_fit() -> dict[str, list[float]]:
     return first_fit_in_process()
 
 
-def test_a_spread_job_runs_over_zenoh_and_fits_what_the_in_process_cell_fits(
-    devices: DeviceServerDir, tmp_path: Path, expected_fit: dict[str, list[float]],
-) -> None:
-    with devices.start() as device_server:
-        svc = zenoh_service(tmp_path / "service", devices.endpoint)
-        with svc.start() as server:
-            cell = wait_alive(server)
-            assert cell["adapters"] == "zenoh"
-            assert {(d["role"], d["name"]) for d in cell["devices"]} == {
-                ("camera", "top"), ("camera", "hanging"), ("camera", "left-wrist"),
-                ("camera", "right-wrist"), ("arm", "left"), ("arm", "right")}
-            job = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)
-            done = server.wait_for_status(job["id"], "done", timeout=JOB_TIMEOUT_S)
-            fold = next(s for s in done["stages"] if s["stage"] == "fold")
-            assert fold["measurements"]["folds"] == 2
-            got = fold_progress(svc.directory, job["id"])["first_fit"]
-        log = device_server.text()
-    assert got.keys() == expected_fit.keys()
-    for name, (x, y) in expected_fit.items():
-        assert abs(got[name][0] - x) <= 0.011, (name, got[name], (x, y))
-        assert abs(got[name][1] - y) <= 0.011, (name, got[name], (x, y))
-    # The device server logged the job's commands: captures, plans, motions, grasps.
-    for what in ("camera top id=", "planner id=", "arm left id=", "arm right id=",
-                 "workspace id="):
-        assert what in log, what
-
-
 # Two moments: each trial runs a whole job (150-190 s), and CI keeps under 30 minutes;
-# ``scripts/fault_soak.py`` runs many, by hand.
+# ``scripts/fault_soak.py`` runs many, by hand. The same jobs show that a spread job runs
+# over Zenoh at all and fits what the in-process cell fits: a separate job that only did
+# that cost CI another 150 s.
 @pytest.mark.parametrize(("trial", "freeze"), [(1, False), (4, True)],
                          ids=["killed-1", "frozen"])
 def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
-    tmp_path: Path, trial: int, freeze: bool,
+    tmp_path: Path, trial: int, freeze: bool, expected_fit: dict[str, list[float]],
 ) -> None:
     # A different moment per trial; the last freezes it (a cut cable) instead of killing it.
     seen = fault_trial(tmp_path, kill_after_s=0.5 * trial, freeze=freeze)
+    assert seen.cell["adapters"] == "zenoh"
+    assert {(d["role"], d["name"]) for d in seen.cell["devices"]} == {
+        ("camera", "top"), ("camera", "hanging"), ("camera", "left-wrist"),
+        ("camera", "right-wrist"), ("arm", "left"), ("arm", "right")}
     assert seen.paused_after_s <= PAUSE_BOUND_S, f"paused {seen.paused_after_s:.2f} s after"
     assert seen.paused["pause_reason"] == "device"
     fold = seen.fold_when_paused
@@ -126,6 +105,19 @@ def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
     assert seen.ended["status"] == "done", seen.ended
     assert seen.fold_at_end["status"] == "done"
     assert seen.fold_at_end["interruptions"] == 1
+    assert seen.fold_at_end["measurements"]["folds"] == 2
+
+    # The first fit over Zenoh is the in-process cell's (it came before the fault).
+    assert seen.service_dir is not None
+    got = fold_progress(seen.service_dir, seen.ended["id"])["first_fit"]
+    assert got.keys() == expected_fit.keys()
+    for name, (x, y) in expected_fit.items():
+        assert abs(got[name][0] - x) <= 0.011, (name, got[name], (x, y))
+        assert abs(got[name][1] - y) <= 0.011, (name, got[name], (x, y))
+    # The device servers logged the job's commands: captures, plans, motions, grasps.
+    for what in ("camera top id=", "planner id=", "arm left id=", "arm right id=",
+                 "workspace id="):
+        assert what in seen.device_log, what
 
 
 def test_a_killed_service_leaves_no_arm_moving_and_its_restart_finishes_the_job(

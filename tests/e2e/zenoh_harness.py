@@ -232,6 +232,11 @@ class FaultTrial:
     paused: dict[str, Any]
     arm_commands_before_resume: list[str]
     ended: dict[str, Any] = field(default_factory=dict)
+    cell: dict[str, Any] = field(default_factory=dict)
+    """``GET /cell`` once every device was first alive."""
+    service_dir: Path | None = None
+    device_log: str = ""
+    """What both device servers printed: the commands they served, before and after."""
 
     @property
     def fold_when_paused(self) -> dict[str, Any]:
@@ -255,7 +260,7 @@ def fault_trial(directory: Path, kill_after_s: float, *, freeze: bool = False) -
     try:
         svc = zenoh_service(directory / "service", devices.endpoint)
         with svc.start() as server:
-            wait_alive(server)
+            cell = wait_alive(server)
             job_id = server.submit("spread", garments=["towel"], seed=TOWEL_SEED)["id"]
             first_fold_planned(server, job_id)
             time.sleep(kill_after_s)
@@ -265,7 +270,8 @@ def fault_trial(directory: Path, kill_after_s: float, *, freeze: bool = False) -
                 first.kill()
             killed = time.monotonic()
             paused = server.wait_for_status(job_id, "paused", timeout=30)
-            trial = FaultTrial(time.monotonic() - killed, paused, [])
+            trial = FaultTrial(time.monotonic() - killed, paused, [], cell=cell,
+                               service_dir=svc.directory)
             first.kill()
             second = devices.start()
             try:
@@ -285,6 +291,7 @@ def fault_trial(directory: Path, kill_after_s: float, *, freeze: bool = False) -
                     time.sleep(0.2)
             finally:
                 second.kill()
+                trial.device_log = first.text() + second.text()
     finally:
         first.kill()
     return trial
