@@ -69,9 +69,11 @@ class Service:
     same database, same port); ``server`` is the process running now."""
 
     def __init__(self, tmp: Path, *, test_stages: bool) -> None:
-        # With the test stages a job's one stage takes 150 checkpointed steps of 0.1 s.
-        self.dir = ServiceDir.create(tmp, steps=150, step_s=0.1, test_stages=test_stages,
-                                     tokens=TOKENS)
+        # With the test stages a job's one stage takes 150 checkpointed steps of 0.1 s, and
+        # the garment, which they never touch, is a coarse mesh that is laid out sooner.
+        self.dir = ServiceDir.create(
+            tmp, steps=150, step_s=0.1, test_stages=test_stages, tokens=TOKENS,
+            extra_env={"FOLDCELL_SIM__MESH_VERTICES": "100"} if test_stages else None)
         self.server = self.dir.start()
 
     def restart(self) -> None:
