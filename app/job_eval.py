@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 from rich.table import Table
@@ -33,11 +32,11 @@ from adapters.storage.repository import SqlJobRepository
 from adapters.system_clock import SystemClock
 from app.bootstrap import build_registry, sim_cell, stage_settings
 from app.settings import Settings
+from app.silhouette_score import Alignment, aligned_iou, silhouette_iou
 from app.worker import InProcessLink
 from domain.errors import FoldcellError, InvalidInput
 from domain.garments import LANDMARKS, GarmentCategory
 from domain.jobs import EventType, JobStatus, Scenario, Stage
-from domain.perception.fold_check import iou
 from domain.perception.folded_model import fold_polygon
 from domain.planning.fold_plans import fold_count, fold_options
 from domain.planning.gfold import signed_distance
@@ -48,8 +47,6 @@ from state_machine.signals import Wakeup
 
 SUCCESS_IOU = 0.8
 """A job succeeds when its final silhouette overlaps the ideal one by at least this much."""
-RASTER_M = 0.0025
-"""Silhouettes are compared on a grid of 2.5 mm cells, seen from above."""
 
 CAUSES = {
     "perception_failed": "pose estimation",
@@ -98,6 +95,13 @@ class JobScore:
     fold_ious: list[float | None] = field(default_factory=list)
     """IoU with the ideal silhouette after each fold, as the stage next looked at the cloth
     (None: a fold not scored); the last is the final IoU of a job that finished."""
+    aligned_iou: float | None = None
+    """The final IoU after the best move of the package on the table (for diagnosis: the
+    success is judged on :attr:`iou`, where the package lies)."""
+    drift_m: float | None = None
+    """How far that move shifted the package's centroid."""
+    turn_deg: float | None = None
+    """How far it turned the package."""
 
     @property
     def success(self) -> bool:
@@ -112,7 +116,10 @@ class JobScore:
                 "folds": self.folds, "wall_s": round(self.wall_s, 2),
                 "perception_s": round(self.perception_s, 3), "message": self.message,
                 "attempts": self.attempts,
-                "fold_ious": [None if v is None else round(v, 3) for v in self.fold_ious]}
+                "fold_ious": [None if v is None else round(v, 3) for v in self.fold_ious],
+                "aligned_iou": None if self.aligned_iou is None else round(self.aligned_iou, 3),
+                "drift_m": None if self.drift_m is None else round(self.drift_m, 4),
+                "turn_deg": None if self.turn_deg is None else round(self.turn_deg, 1)}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> JobScore:
@@ -123,7 +130,9 @@ class JobScore:
                    folds=int(data["folds"]), iou=data.get("iou"),
                    landmark_error_m=data.get("landmark_error_m"), cause=data.get("cause"),
                    attempts=list(data.get("attempts", [])),
-                   fold_ious=list(data.get("fold_ious", [])))
+                   fold_ious=list(data.get("fold_ious", [])),
+                   aligned_iou=data.get("aligned_iou"), drift_m=data.get("drift_m"),
+                   turn_deg=data.get("turn_deg"))
 
 
 @dataclass
@@ -270,37 +279,6 @@ def ideal_fold(start: GarmentStart, options: Sequence[int] = (), folds: int | No
     return xy, marks
 
 
-def silhouettes(meshes: Sequence[Points2], triangles: npt.NDArray[np.int64]
-                ) -> list[npt.NDArray[np.bool_]]:
-    """The silhouettes seen from above of one mesh at each of several vertex positions
-    ((V, 2) each), rastered in one frame at :data:`RASTER_M`."""
-    lo = np.min([m.min(axis=0) for m in meshes], axis=0) - 0.02
-    hi = np.max([m.max(axis=0) for m in meshes], axis=0) + 0.02
-    shape = (int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1)
-
-    def raster(xy: Points2) -> npt.NDArray[np.bool_]:
-        img = np.zeros(shape, dtype=np.uint8)
-        pts = np.round((xy - lo) / RASTER_M * 16).astype(np.int32)
-        # One triangle at a time: fillPoly given them all fills their overlaps (the layers of
-        # a fold) by parity, and leaves holes there.
-        for tri in pts[triangles]:
-            cv2.fillConvexPoly(img, tri, 1, shift=4)
-        return img.astype(bool)
-
-    return [raster(m) for m in meshes]
-
-
-def silhouette_iou(a: Points2, b: Points2, triangles: npt.NDArray[np.int64]) -> float:
-    """IoU of the silhouettes seen from above of one mesh at vertices ``a`` and ``b``."""
-    sa, sb = silhouettes([a, b], triangles)
-    return iou(sa, sb)
-
-
-def silhouette_area(xy: Points2, triangles: npt.NDArray[np.int64]) -> float:
-    """The area (m²) of the mesh's silhouette seen from above at vertices ``xy``."""
-    return float(np.count_nonzero(silhouettes([xy], triangles)[0])) * RASTER_M**2
-
-
 def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = (),
           folds: int | None = None) -> tuple[float, float]:
     """(IoU with the ideal folded silhouette, mean landmark error in metres) of the garment
@@ -310,6 +288,16 @@ def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = (),
     errors = [float(np.linalg.norm(now[v] - ideal_marks[n]))
               for n, v in start.vertex_of.items()]
     return silhouette_iou(now, ideal_xy, start.triangles), float(np.mean(errors))
+
+
+def aligned_score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
+                  ) -> Alignment:
+    """The garment's silhouette as it lies now against the ideal folded one, after the move
+    on the table that overlaps them most (:func:`~app.silhouette_score.aligned_iou`): what
+    of a miss is the package's shape rather than where it went."""
+    ideal_xy, _ = ideal_fold(start, options)
+    now = sim.workspace.garments[0].vertices(sim.world)[:, :2]
+    return aligned_iou(now, ideal_xy, start.triangles)
 
 
 # -- running --------------------------------------------------------------------------------
@@ -370,6 +358,9 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                     try:
                         made = record.progress.get("stage", {}).get("options", [])
                         result.iou, result.landmark_error_m = score(sim, workspace.start, made)
+                        moved = aligned_score(sim, workspace.start, made)
+                        result.aligned_iou, result.drift_m, result.turn_deg = (
+                            moved.iou, moved.shift_m, moved.turn_deg)
                     except FoldcellError as exc:
                         result.message = f"not scored: {exc.message}"
                 if not result.success:
@@ -394,15 +385,21 @@ def tables(report: EvalReport) -> list[Table]:
     IoU fold by fold (where the log has it), and the time per job."""
     data = report.to_json()
     per = Table(title=f"{data['overall']['total']} jobs: success (final IoU >= {SUCCESS_IOU})")
-    for col in ("category", "success", "total", "rate", "mean IoU", "mean landmark error (cm)"):
+    for col in ("category", "success", "total", "rate", "mean IoU", "mean landmark error (cm)",
+                "IoU moved best", "moved by (cm, °)"):
         per.add_column(col)
     for cat, jobs in [*report.by_category().items(), ("all", report.jobs)]:
         done = sum(j.success for j in jobs)
         ious = [j.iou for j in jobs if j.iou is not None]
         errs = [j.landmark_error_m for j in jobs if j.landmark_error_m is not None]
+        moved = [j for j in jobs if j.aligned_iou is not None]
         per.add_row(cat, str(done), str(len(jobs)), f"{100 * done / len(jobs):.0f} %",
                     f"{np.mean(ious):.2f}" if ious else "-",
-                    f"{100 * np.mean(errs):.1f}" if errs else "-")
+                    f"{100 * np.mean(errs):.1f}" if errs else "-",
+                    f"{np.mean([j.aligned_iou for j in moved]):.2f}" if moved else "-",
+                    (f"{100 * np.mean([j.drift_m or 0.0 for j in moved]):.1f}, "
+                     f"{np.mean([abs(j.turn_deg or 0.0) for j in moved]):.0f}")
+                    if moved else "-")
     causes = Table(title="failure causes")
     causes.add_column("cause")
     causes.add_column("jobs")

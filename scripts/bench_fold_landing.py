@@ -22,7 +22,7 @@ from rich.table import Table
 from adapters.sim import folding
 from adapters.sim.cell import SimCell
 from adapters.sim.config import SimConfig
-from app.job_eval import silhouette_iou
+from app.silhouette_score import silhouette_iou
 from domain.errors import FoldcellError
 from domain.jobs import Scenario
 

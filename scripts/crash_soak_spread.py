@@ -49,8 +49,9 @@ from adapters.sim.cell import SimCell
 from adapters.storage.engine import make_engine
 from adapters.storage.repository import SqlJobRepository
 from app.bootstrap import sim_cell
-from app.job_eval import garment_start, ideal_fold, silhouette_area, silhouette_iou
+from app.job_eval import garment_start, ideal_fold
 from app.settings import Settings
+from app.silhouette_score import silhouette_area, silhouette_iou
 from domain.garments import GarmentCategory
 from domain.jobs import Scenario, Stage
 from domain.planning.fold_plans import fold_count

@@ -10,7 +10,8 @@ import numpy as np
 from typer.testing import CliRunner
 
 from app.cli import cli
-from app.job_eval import GarmentStart, JobScore, ideal_fold, silhouette_area, silhouette_iou
+from app.job_eval import GarmentStart, JobScore, ideal_fold
+from app.silhouette_score import aligned_iou, silhouette_area, silhouette_iou
 from domain.garments import GarmentCategory
 
 
@@ -47,6 +48,23 @@ def test_each_fold_of_a_towel_halves_its_ideal_silhouette() -> None:
     # Scored against the wrong number of folds, a towel folded once is far off.
     assert silhouette_iou(once, once, towel.triangles) == 1.0
     assert silhouette_iou(once, twice, towel.triangles) < 0.6
+
+
+def test_a_package_moved_on_the_table_scores_low_where_it_lies_and_high_moved_back() -> None:
+    towel = _towel()
+    ideal, _ = ideal_fold(towel)  # 40 x 25 cm
+    t = np.radians(10.0)
+    turn = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    centre = ideal.mean(axis=0)
+    drifted = (ideal - centre) @ turn.T + centre + [0.03, -0.04]
+    assert silhouette_iou(drifted, ideal, towel.triangles) < 0.7
+    moved = aligned_iou(drifted, ideal, towel.triangles)
+    assert moved.iou > 0.97
+    assert abs(moved.shift_m - 0.05) < 0.005
+    assert abs(abs(moved.turn_deg) - 10.0) <= 1.0
+    # A package of another shape does not come back by any move: folded once, not twice.
+    once, _ = ideal_fold(towel, folds=1)
+    assert aligned_iou(once, ideal, towel.triangles).iou < 0.6
 
 
 def test_the_log_keeps_the_iou_after_each_fold_and_the_tables_show_it(tmp_path: Path) -> None:
