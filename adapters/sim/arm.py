@@ -214,6 +214,13 @@ class SimArm(Arm):
         # under the tool centre, as deep as the fingertips reach below it.
         column = [(np.linalg.norm(v[:, :2] - tcp[:2], axis=1) <= PINCH_RADIUS_M)
                   & (v[:, 2] <= tcp[2]) & (v[:, 2] >= tcp[2] - PINCH_DEPTH_M) for _, v in verts]
+        # Cloth is continuous, the mesh is not: a layer whose vertices all lie beyond the
+        # column (3.5 cm apart at 500 vertices) still passes between the fingers. Each
+        # triangle the tool's axis crosses within the fingertips' depth is a layer pinched.
+        for (cloth, xyz), col in zip(verts, column, strict=True):
+            triangles = self.world.cloth_triangles.get(cloth)
+            if triangles is not None:
+                col[_layers_crossed(xyz, triangles, tcp, PINCH_DEPTH_M)] = True
         caught = [(cloth, np.flatnonzero((d <= radius) | col))
                   for (cloth, d), col in zip(dist, column, strict=True)]
         if not any(len(near) for _, near in caught):
@@ -270,6 +277,30 @@ SAME_LAYER_STRETCH = 1.5
 the laid-out cloth as they are now, plus :data:`SAME_LAYER_SLACK_M`; a fold brings together
 vertices that lay twice their distance from its crease apart."""
 SAME_LAYER_SLACK_M = 0.01
+
+
+def _layers_crossed(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.int64],
+                    tcp: npt.NDArray[np.float64], depth_m: float) -> npt.NDArray[np.int64]:
+    """For each triangle of the mesh (``vertices`` (V, 3) m, ``triangles`` (F, 3)) that the
+    vertical line through ``tcp`` (3,) crosses between ``tcp``'s height and ``depth_m``
+    below it, its vertex nearest that line; at most one per triangle."""
+    tri = vertices[triangles]  # (F, 3, 3)
+    a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
+    v0, v1, v2 = b - a, c - a, tcp[:2] - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    ok = np.abs(den) > 1e-12  # a triangle standing on edge, seen from above, has no inside
+    safe = np.where(ok, den, 1.0)
+    u = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / safe
+    w = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / safe
+    bary = np.stack([1.0 - u - w, u, w], axis=1)
+    inside = ok & np.all(bary >= -1e-9, axis=1)
+    z = np.einsum("fk,fk->f", bary, tri[:, :, 2])
+    hit = inside & (z <= tcp[2]) & (z >= tcp[2] - depth_m)
+    if not hit.any():
+        return np.zeros(0, dtype=np.int64)
+    corners = triangles[hit]  # (H, 3)
+    dist = np.linalg.norm(vertices[corners][:, :, :2] - tcp[:2], axis=2)
+    return np.unique(corners[np.arange(len(corners)), np.argmin(dist, axis=1)])
 
 
 def _one_per_layer(caught: npt.NDArray[np.int64], vertices: npt.NDArray[np.float64],

@@ -113,7 +113,8 @@ def spawn_garment(
         path, position=(0.0, 0.0, 0.0), mass_kg=params.mass_kg,
         elastic_stiffness=params.elastic_stiffness,
         bending_stiffness=params.bending_stiffness, damping=params.damping,
-        friction=params.friction, texture=texture, rest=placed.vertices)
+        friction=params.friction, texture=texture, rest=placed.vertices,
+        triangles=placed.triangles)
     return SimGarment(category, outline, placed, params, body)
 
 

@@ -48,6 +48,7 @@ class SimWorld:
         self.arms: dict[str, int] = {}
         self.cloths: list[int] = []
         self.cloth_rest: dict[int, np.ndarray] = {}  # body → (V, 3) its vertices as laid out
+        self.cloth_triangles: dict[int, np.ndarray] = {}  # body → (F, 3) its mesh's triangles
         self._cloth_args: dict[int, dict[str, Any]] = {}  # body → how add_cloth loaded it
         self._anchors: dict[int, int] = {}  # anchor constraint → the cloth it holds
         # anchor constraint → (rigid body, link, cloth vertex), for those on an arm
@@ -227,6 +228,7 @@ class SimWorld:
         collision_margin_m: float = 0.004,
         texture: int | None = None,
         rest: np.ndarray | None = None,
+        triangles: np.ndarray | None = None,
     ) -> int:
         """Load a mass-spring cloth from an OBJ mesh and keep the arms' links off it.
 
@@ -254,6 +256,8 @@ class SimWorld:
         self.cloths.append(body)
         if rest is not None:
             self.cloth_rest[int(body)] = np.asarray(rest, dtype=np.float64)
+        if triangles is not None:
+            self.cloth_triangles[int(body)] = np.asarray(triangles, dtype=np.int64)
         self._cloth_args[int(body)] = {
             "mass_kg": mass_kg, "elastic_stiffness": elastic_stiffness,
             "bending_stiffness": bending_stiffness, "damping": damping, "friction": friction,
@@ -269,9 +273,11 @@ class SimWorld:
             raise InvalidInput("a cloth held by anchors cannot be reloaded")
         args = self._cloth_args.pop(body)
         rest = self.cloth_rest.pop(body, None)
+        triangles = self.cloth_triangles.pop(body, None)
         p.removeBody(body, physicsClientId=self.cid)
         self.cloths.remove(body)
-        return self.add_cloth(obj_path, position=(0.0, 0.0, 0.0), rest=rest, **args)
+        return self.add_cloth(obj_path, position=(0.0, 0.0, 0.0), rest=rest,
+                              triangles=triangles, **args)
 
     # -- anchors on cloth -------------------------------------------------------------------
 
@@ -324,6 +330,7 @@ class SimWorld:
             p.removeBody(body, physicsClientId=self.cid)
         self.cloths.clear()
         self.cloth_rest.clear()
+        self.cloth_triangles.clear()
         self._cloth_args.clear()
         self._anchors.clear()
         self._arm_anchors.clear()
