@@ -38,6 +38,15 @@ GRASP_HEIGHT_M = 0.01
 GRASP_INSET_M = 0.01
 """Grasps are moved this far from the outline towards the axis: a corner perceived a few
 millimetres outside the cloth would otherwise close on the table."""
+OPEN_EDGE_INSET_M = 0.04
+"""Grasps on the open edge of a folded package (:attr:`Fold.open_edge`) go this far in: a
+crease forms 3-4 cm short of its axis (the simulated cloth's 3.5 cm edges), so each layer an
+earlier fold laid over another ends that much short of it. Measured at 1 cm, a pair of
+pants' third fold, held at its open end, pinched one of the four layers there (seed 67) and
+ended at IoU 0.65 (0.65 too moved to its best place on the table: its shape, not a drift);
+grasps 3 cm in everywhere gave 0.85 there, and a towel's second fold 0.92 against 0.84
+(seed 60), but they shortened folds held at creases and first folds (a T-shirt 0.65
+against 0.78, seed 63)."""
 ORIENTATIONS = 5
 """Yaws of the tool offered per grasp point (§3.9)."""
 TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
@@ -157,7 +166,10 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         height = float(max(z, 0.0)) if np.isfinite(z) and z <= MAX_SURFACE_M else 0.0
         offset = float(np.dot(g - fold.start, normal))  # signed distance from the axis
         towards_axis = -np.sign(offset) * normal
-        xy = g + GRASP_INSET_M * towards_axis
+        inset = OPEN_EDGE_INSET_M if fold.open_edge else GRASP_INSET_M
+        # Never past the axis: a grasp nearer it than that stays short of it.
+        inset = min(inset, 0.5 * abs(offset))
+        xy = g + inset * towards_axis
         grasp = np.array([xy[0], xy[1], height + GRASP_HEIGHT_M])
         axis_point = np.array([fold.start[0], fold.start[1], grasp[2]])
         peak = min(peak_height_m, PEAK_SHARE * abs(offset))

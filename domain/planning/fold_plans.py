@@ -12,6 +12,7 @@ as seen from above (a negative shoelace sum with y pointing away from the robot)
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -56,6 +57,10 @@ class Fold:
     grasps: tuple[Point, ...]
     start: Point
     end: Point
+    open_edge: bool = False
+    """Whether the grasps hold the open edge of layers that earlier folds laid on each other
+    (not a crease): each of those layers' edges stops short of the one under it, so a grasp
+    there reaches further in to pinch them all (:mod:`~domain.planning.fold_motion`)."""
 
     @property
     def direction(self) -> Point:
@@ -190,7 +195,8 @@ def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
         chosen = open_ends if len(open_ends) == 1 else ends
         i, j = min(chosen, key=lambda e: poly[e[0]][1] + poly[e[1]][1])
         near = (poly[i], poly[j])
-        return _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near)
+        fold = _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near)
+        return dataclasses.replace(fold, open_edge=len(open_ends) == 1)
 
     return plan
 
@@ -237,8 +243,9 @@ def _bottoms_in_half(label: str, *, after: int | None = None,
                 return _axis_across(names, poly, crease + 0.5 * depth * normal, along, crease,
                                     label, ends)
             far = np.argsort(-reach * np.sign(depth))[:2]
-            return _axis_across(names, poly, crease + 0.5 * depth * normal, along,
+            fold = _axis_across(names, poly, crease + 0.5 * depth * normal, along,
                                 poly[far[0]], label, (poly[far[0]], poly[far[1]]))
+            return dataclasses.replace(fold, open_edge=True)
         waist_ends = (_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
         waist = _mid(*waist_ends)
         far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]

@@ -77,6 +77,10 @@ def test_a_towel_is_folded_in_half_across_its_longer_sides_twice(seed: int) -> N
         # The grasps are the two corners of one shorter side, on one side of the axis.
         dist = sorted(np.min(np.linalg.norm(poly - g, axis=1)) for g in fold.grasps)
         assert dist[-1] < CM
+        # Folded once, a towel held by the two corners of its open edge (neither at the
+        # crease: the layers' edges) is held there further in.
+        held = [names[int(np.argmin(np.linalg.norm(poly - g, axis=1)))] for g in fold.grasps]
+        assert fold.open_edge == (s == 2 and not any(n.startswith("fold-") for n in held))
         names, poly = _fold(names, poly, fold, s)
         assert len(poly) == 4
 
@@ -103,8 +107,10 @@ def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCateg
         assert _off_axis(fold, (waist + end) / 2) < CM
         if s == 2:  # the legs' end brought up onto the waist, held at its corners
             assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
+            assert not fold.open_edge
         else:  # pants in half again: the open end over onto the crease, held at its corners
             assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, _open_end(names, poly)))
+            assert fold.open_edge
         names, poly = _fold(names, poly, fold, s)
 
 

@@ -3,6 +3,7 @@ follows and the orientations it may try (thesis §3.8–3.9)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from domain.errors import InvalidInput
 from domain.planning.fold_motion import (
     GRASP_HEIGHT_M,
     GRASP_INSET_M,
+    OPEN_EDGE_INSET_M,
     ORIENTATIONS,
     PEAK_SHARE,
     TILTS_RAD,
@@ -47,6 +49,17 @@ def test_each_arm_closes_just_inside_the_outline_above_the_cloth() -> None:
         assert part.grasp[0] == pytest.approx(0.3 - GRASP_INSET_M)
         assert part.grasp[2] == pytest.approx(z + GRASP_HEIGHT_M)
         assert part.above[2] > part.grasp[2]
+
+
+def test_an_open_edge_of_folded_layers_is_grasped_further_in() -> None:
+    open_edge = dataclasses.replace(FOLD, open_edge=True)
+    for part in arm_folds(open_edge, [0.0, 0.0]):
+        assert part.grasp[0] == pytest.approx(0.3 - OPEN_EDGE_INSET_M)
+        assert part.path[-1][0] == pytest.approx(-(0.3 - OPEN_EDGE_INSET_M))
+    # A grasp 6 cm from the axis goes in at most half way to it.
+    near = Fold("narrow", (np.array([0.06, 0.0]),), np.array([0.0, -0.1]),
+                np.array([0.0, 0.1]), open_edge=True)
+    assert arm_folds(near, [0.0])[0].grasp[0] == pytest.approx(0.03)
 
 
 def test_the_path_ends_mirrored_over_the_axis_and_peaks_above_it() -> None:
