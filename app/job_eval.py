@@ -283,21 +283,35 @@ def score(sim: SimCell, start: GarmentStart, options: Sequence[int] = (),
           folds: int | None = None) -> tuple[float, float]:
     """(IoU with the ideal folded silhouette, mean landmark error in metres) of the garment
     as it lies now, ``options`` and ``folds`` as in :func:`ideal_fold`."""
+    now, ideal_xy, ideal_marks = _now_and_ideal(sim, start, options, folds)
+    return (silhouette_iou(now, ideal_xy, start.triangles),
+            _landmark_error(start, now, ideal_marks))
+
+
+def final_score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
+                ) -> tuple[float, float, Alignment]:
+    """:func:`score` after all the folds, and the silhouette's overlap with the ideal one
+    after the move on the table that overlaps them most
+    (:func:`~app.silhouette_score.aligned_iou`): what of a miss is the package's shape
+    rather than where it went."""
+    now, ideal_xy, ideal_marks = _now_and_ideal(sim, start, options, None)
+    return (silhouette_iou(now, ideal_xy, start.triangles),
+            _landmark_error(start, now, ideal_marks),
+            aligned_iou(now, ideal_xy, start.triangles))
+
+
+def _now_and_ideal(sim: SimCell, start: GarmentStart, options: Sequence[int],
+                   folds: int | None
+                   ) -> tuple[Points2, Points2, dict[str, npt.NDArray[np.float64]]]:
     ideal_xy, ideal_marks = ideal_fold(start, options, folds)
     now = sim.workspace.garments[0].vertices(sim.world)[:, :2]
-    errors = [float(np.linalg.norm(now[v] - ideal_marks[n]))
-              for n, v in start.vertex_of.items()]
-    return silhouette_iou(now, ideal_xy, start.triangles), float(np.mean(errors))
+    return now, ideal_xy, ideal_marks
 
 
-def aligned_score(sim: SimCell, start: GarmentStart, options: Sequence[int] = ()
-                  ) -> Alignment:
-    """The garment's silhouette as it lies now against the ideal folded one, after the move
-    on the table that overlaps them most (:func:`~app.silhouette_score.aligned_iou`): what
-    of a miss is the package's shape rather than where it went."""
-    ideal_xy, _ = ideal_fold(start, options)
-    now = sim.workspace.garments[0].vertices(sim.world)[:, :2]
-    return aligned_iou(now, ideal_xy, start.triangles)
+def _landmark_error(start: GarmentStart, now: Points2,
+                    ideal_marks: dict[str, npt.NDArray[np.float64]]) -> float:
+    return float(np.mean([np.linalg.norm(now[v] - ideal_marks[n])
+                          for n, v in start.vertex_of.items()]))
 
 
 # -- running --------------------------------------------------------------------------------
@@ -357,8 +371,8 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                 if workspace.start is not None and job.status is JobStatus.DONE:
                     try:
                         made = record.progress.get("stage", {}).get("options", [])
-                        result.iou, result.landmark_error_m = score(sim, workspace.start, made)
-                        moved = aligned_score(sim, workspace.start, made)
+                        result.iou, result.landmark_error_m, moved = final_score(
+                            sim, workspace.start, made)
                         result.aligned_iou, result.drift_m, result.turn_deg = (
                             moved.iou, moved.shift_m, moved.turn_deg)
                     except FoldcellError as exc:

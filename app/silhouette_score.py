@@ -30,6 +30,11 @@ made another shape of it."""
 COARSE_TURN_DEG = 3.0
 
 
+def _frame(lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64]) -> tuple[int, int]:
+    """The raster's shape (rows, columns) from the table corner ``lo`` to ``hi`` (m)."""
+    return int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1
+
+
 def _raster(xy: Points2, triangles: Triangles, lo: npt.NDArray[np.float64],
             shape: tuple[int, int]) -> npt.NDArray[np.bool_]:
     img = np.zeros(shape, dtype=np.uint8)
@@ -47,7 +52,7 @@ def silhouettes(meshes: Sequence[Points2], triangles: Triangles
     ((V, 2) each), rastered in one frame at :data:`RASTER_M`."""
     lo = np.min([m.min(axis=0) for m in meshes], axis=0) - 0.02
     hi = np.max([m.max(axis=0) for m in meshes], axis=0) + 0.02
-    shape = (int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1)
+    shape = _frame(lo, hi)
     return [_raster(m, triangles, lo, shape) for m in meshes]
 
 
@@ -82,7 +87,7 @@ def aligned_iou(now: Points2, ideal: Points2, triangles: Triangles) -> Alignment
     reach = float(np.max(np.linalg.norm(now - centre, axis=1)))
     lo = np.minimum(ideal.min(axis=0), centre - reach) - 0.02
     hi = np.maximum(ideal.max(axis=0), centre + reach) + 0.02
-    shape = (int((hi[1] - lo[1]) / RASTER_M) + 1, int((hi[0] - lo[0]) / RASTER_M) + 1)
+    shape = _frame(lo, hi)
     target = _raster(ideal, triangles, lo, shape)
     padded = (2 * shape[0], 2 * shape[1])  # no wrap-around in the correlation
     target_f = np.fft.rfft2(target.astype(np.float64), padded)

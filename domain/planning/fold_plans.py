@@ -12,7 +12,6 @@ as seen from above (a negative shoelace sum with y pointing away from the robot)
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -142,10 +141,12 @@ def _crossings(poly: Polygon, point: Point, direction: Point) -> list[tuple[floa
 
 
 def _axis_across(names: tuple[str, ...], poly: Polygon, point: Point, direction: Point,
-                 folded: Point, label: str, grasps: tuple[Point, ...]) -> Fold:
+                 folded: Point, label: str, grasps: tuple[Point, ...],
+                 open_edge: bool = False) -> Fold:
     """The fold along the line through ``point`` (inside the garment) with ``direction``:
     its ends are where the line leaves the outline nearest ``point`` either way, ordered so
-    that the outline point nearest to ``folded`` lies clockwise between them."""
+    that the outline point nearest to ``folded`` lies clockwise between them. ``open_edge``
+    as in :attr:`Fold.open_edge`."""
     hits = _crossings(poly, point, direction)
     ahead = [h for h in hits if h[0] > 0]
     behind = [h for h in hits if h[0] < 0]
@@ -160,7 +161,7 @@ def _axis_across(names: tuple[str, ...], poly: Polygon, point: Point, direction:
         start, end = a[1], b[1]
     else:
         start, end = b[1], a[1]
-    return Fold(label, grasps, start, end)
+    return Fold(label, grasps, start, end, open_edge)
 
 
 def _mid(p: Point, q: Point) -> Point:
@@ -195,8 +196,8 @@ def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
         chosen = open_ends if len(open_ends) == 1 else ends
         i, j = min(chosen, key=lambda e: poly[e[0]][1] + poly[e[1]][1])
         near = (poly[i], poly[j])
-        fold = _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near)
-        return dataclasses.replace(fold, open_edge=len(open_ends) == 1)
+        return _axis_across(names, poly, _mid(m1, m2), m2 - m1, _mid(*near), label, near,
+                            open_edge=len(open_ends) == 1)
 
     return plan
 
@@ -243,9 +244,9 @@ def _bottoms_in_half(label: str, *, after: int | None = None,
                 return _axis_across(names, poly, crease + 0.5 * depth * normal, along, crease,
                                     label, ends)
             far = np.argsort(-reach * np.sign(depth))[:2]
-            fold = _axis_across(names, poly, crease + 0.5 * depth * normal, along,
-                                poly[far[0]], label, (poly[far[0]], poly[far[1]]))
-            return dataclasses.replace(fold, open_edge=True)
+            return _axis_across(names, poly, crease + 0.5 * depth * normal, along,
+                                poly[far[0]], label, (poly[far[0]], poly[far[1]]),
+                                open_edge=True)
         waist_ends = (_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
         waist = _mid(*waist_ends)
         far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]

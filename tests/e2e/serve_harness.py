@@ -46,6 +46,10 @@ STAGE_MODULE = "tests.support.slow_stages"
 PIPELINE = ("isolate", "grasp", "classify", "unfold", "spread", "fold")
 """The stages of a ``pile`` job, in order."""
 
+COARSE_SCENE_ENV = {"FOLDCELL_SIM__MESH_VERTICES": "100"}
+"""For services on the test stages, which never touch the garment: the simulated cell lays a
+coarse one out sooner (a hanging garment of the default mesh settled for about 30 s)."""
+
 STARTUP_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 15.0
 _WORKER_PID = re.compile(r"Worker process: pid (\d+)")

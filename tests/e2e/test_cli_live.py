@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.serve_harness import ServiceDir
+from tests.e2e.serve_harness import COARSE_SCENE_ENV, ServiceDir
 
 pytestmark = pytest.mark.slow
 CLI_TIMEOUT_S = 60
@@ -18,8 +18,6 @@ WATCH_TIMEOUT_S = 300
 still lays out the real simulated scene first: a hanging garment of the default mesh settled
 under PyBullet's physics for about 30 s on a quiet machine, and over 60 s in a loaded CI
 run."""
-SCENE_ENV = {"FOLDCELL_SIM__MESH_VERTICES": "100"}
-"""The test stages never touch the garment: a coarse mesh lays the scene out sooner."""
 
 
 def foldcell(svc: ServiceDir, *args: str,
@@ -32,7 +30,7 @@ def foldcell(svc: ServiceDir, *args: str,
 
 
 def test_submit_watch_list_show_and_cell(tmp_path):
-    svc = ServiceDir.create(tmp_path, steps=3, step_s=0.05, extra_env=SCENE_ENV)
+    svc = ServiceDir.create(tmp_path, steps=3, step_s=0.05, extra_env=COARSE_SCENE_ENV)
     with svc.start():
         watched = foldcell(svc, "jobs", "submit", "hanging", "-g", "tshirt", "--seed", "7",
                            "--watch", timeout=WATCH_TIMEOUT_S)
@@ -56,7 +54,7 @@ def test_submit_watch_list_show_and_cell(tmp_path):
 
 def test_watch_exits_nonzero_when_the_job_fails(tmp_path):
     svc = ServiceDir.create(tmp_path, steps=2, step_s=0.05,
-                            extra_env={**SCENE_ENV, "FOLDCELL_TEST_FAIL_STAGE": "fold"})
+                            extra_env={**COARSE_SCENE_ENV, "FOLDCELL_TEST_FAIL_STAGE": "fold"})
     with svc.start():
         watched = foldcell(svc, "jobs", "submit", "spread", "--watch",
                            timeout=WATCH_TIMEOUT_S)
@@ -65,7 +63,7 @@ def test_watch_exits_nonzero_when_the_job_fails(tmp_path):
 
 
 def test_control_commands_and_their_errors(tmp_path):
-    svc = ServiceDir.create(tmp_path, steps=200, step_s=0.05, extra_env=SCENE_ENV)
+    svc = ServiceDir.create(tmp_path, steps=200, step_s=0.05, extra_env=COARSE_SCENE_ENV)
     with svc.start() as server:
         job_id = foldcell(svc, "jobs", "submit", "spread").stdout.strip()
         server.wait_for_status(job_id, "fold", timeout=30)

@@ -23,6 +23,7 @@ from typing import Any
 import pytest
 
 from tests.e2e.serve_harness import (
+    COARSE_SCENE_ENV,
     PIPELINE,
     HarnessError,
     ServeProcess,
@@ -49,7 +50,6 @@ PILE = ["towel", "shorts"]
 """The garments of each trial's pile: the fewest a pile holds. The test stages never touch
 them, but the simulated cell lays the heap out (crumpling each garment) when the job starts
 and again after the restart; with five garments of 500 vertices that was most of a trial."""
-SCENE_ENV = {"FOLDCELL_SIM__MESH_VERTICES": "100"}
 
 
 def kill_point(trial: int) -> tuple[str, int]:
@@ -86,7 +86,7 @@ def test_sigkill_mid_stage_resumes_from_the_last_commit(trial: int, tmp_path: Pa
     """Kill ``foldcell serve`` with SIGKILL mid-stage; after a restart the job completes,
     committed stages are not re-run, and the interrupted stage re-runs in doubt."""
     target, step = kill_point(trial)
-    svc = ServiceDir.create(tmp_path, steps=STEPS, step_s=STEP_S, extra_env=SCENE_ENV)
+    svc = ServiceDir.create(tmp_path, steps=STEPS, step_s=STEP_S, extra_env=COARSE_SCENE_ENV)
 
     # 1. Start the service, submit a pile job and kill the service in the middle of `target`.
     first = svc.start()

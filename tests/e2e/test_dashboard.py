@@ -20,7 +20,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.e2e.serve_harness import REPO_ROOT, ServeProcess, ServiceDir
+from tests.e2e.serve_harness import COARSE_SCENE_ENV, REPO_ROOT, ServeProcess, ServiceDir
 
 pytestmark = pytest.mark.slow
 
@@ -73,7 +73,7 @@ class Service:
         # the garment, which they never touch, is a coarse mesh that is laid out sooner.
         self.dir = ServiceDir.create(
             tmp, steps=150, step_s=0.1, test_stages=test_stages, tokens=TOKENS,
-            extra_env={"FOLDCELL_SIM__MESH_VERTICES": "100"} if test_stages else None)
+            extra_env=COARSE_SCENE_ENV if test_stages else None)
         self.server = self.dir.start()
 
     def restart(self) -> None:

@@ -44,11 +44,6 @@ pytestmark = pytest.mark.slow
 PAUSE_BOUND_S = LEASE_MS / 1000 + 0.5
 
 
-@pytest.fixture
-def devices(tmp_path: Path) -> DeviceServerDir:
-    return DeviceServerDir.create(tmp_path / "devices")
-
-
 def fold_progress(service_dir: Path, job_id: str) -> dict[str, Any]:
     engine = make_engine(f"sqlite:///{service_dir / 'foldcell.db'}")
     try:
