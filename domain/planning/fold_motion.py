@@ -66,6 +66,28 @@ PEAK_SHARE = 0.8
 cloth between the gripper and the axis is only that long, and a higher peak drags the rest of
 the garment towards the axis (measured: a 9 cm fold of a folded towel under a 20 cm peak
 pulled the towel 11 cm along the table instead of folding it)."""
+CREASE_ALLOWANCE_M = 0.03
+"""A g-fold over folded layers (:attr:`~domain.planning.fold_plans.Fold.layered`) ends this
+much short of its grasp point's mirror image, towards the axis (a departure from van den
+Berg's symmetric g-fold): the crease over a package takes cloth, about the 3-4 cm a crease
+of the simulated cloth forms short of its axis, and a grasp laid exactly on its mirror image
+pulls that length out of the layers it folds over. Measured on a towel's second fold (seed
+60): the package under the fold was dragged 2.0 cm towards the gripper's end (1.5 cm along
+the fold's normal), all of it in the last few centimetres of the descent; with this and
+:data:`LAYER_DROP_M`, 0.58 cm, and the towel's final IoU 0.93 against 0.85 with the straight
+descent alone (0.87 with the allowance alone; 5 cm of allowance, 0.89). On a single layer it
+shortens the fold (a T-shirt's second side fold, seed 63: 0.89 against 0.94), so it is kept
+to folds over layers. Seeds 60-68, both against the straight descent alone: towels 0.93 and
+0.92 against 0.85 and 0.83, T-shirts 0.83 and 0.83 against 0.78 and a failed plan, shorts
+0.86 and 0.78 against 0.90 and 0.79, pants 0.77 and 0.68 against 0.84 and 0.70 (kept off
+the pants' open-edge fold, 0.67 and a failed plan: the pants lose it either way)."""
+LAYER_DROP_M = 0.05
+"""A g-fold over folded layers lifts its grasp straight up by this much first and lays it
+straight down the last this much (at most half the peak's height): coming down along the
+triangle's slanted leg, the hand drags the folded part's edge over the layers below before
+it lands. On a towel's second fold (seed 60), the towel's final IoU: 0.85 with this alone,
+0.84 with the plain g-fold, 0.93 with :data:`CREASE_ALLOWANCE_M` too (8 cm and the
+allowance: 0.92)."""
 MAX_SURFACE_M = 0.03
 """A depth reading higher than this above the table is not the spread cloth (a few layers of
 it stand 1–2 cm at most) but something over it, an arm or noise: the table's height is
@@ -145,7 +167,10 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     paths peak ``peak_height_m`` above the axis, or lower for a grasp point near it
     (:data:`PEAK_SHARE`); ``swap`` swaps the arms
     (:func:`assign_arms`). Two grasp points nearer than :data:`MIN_ARM_GAP_M` are held by
-    one arm at their middle, unless ``merge`` is False.
+    one arm at their middle, unless ``merge`` is False. A fold of folded layers
+    (:attr:`Fold.layered`) ends :data:`CREASE_ALLOWANCE_M` short of its mirror image (at
+    most a quarter of the grasp point's distance from the axis) and lifts and lays down
+    its layers straight, by :data:`LAYER_DROP_M`.
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
@@ -174,7 +199,10 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         axis_point = np.array([fold.start[0], fold.start[1], grasp[2]])
         peak = min(peak_height_m, PEAK_SHARE * abs(offset))
         path = gfold_waypoints(grasp, axis_point, np.append(direction, 0.0), peak,
-                               end_lift_m=thickness_m)[1:]
+                               end_lift_m=thickness_m,
+                               end_short_m=(min(CREASE_ALLOWANCE_M, 0.25 * abs(offset))
+                                            if fold.layered else 0.0),
+                               drop_m=LAYER_DROP_M if fold.layered else 0.0)[1:]
         away = np.append(-towards_axis, 0.0)
         yaws = approach_orientations(ORIENTATIONS, towards=away)
         if side_by_side:

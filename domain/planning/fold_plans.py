@@ -13,7 +13,7 @@ as seen from above (a negative shoelace sum with y pointing away from the robot)
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -60,6 +60,10 @@ class Fold:
     """Whether the grasps hold the open edge of layers that earlier folds laid on each other
     (not a crease): each of those layers' edges stops short of the one under it, so a grasp
     there reaches further in to pinch them all (:mod:`~domain.planning.fold_motion`)."""
+    layered: bool = False
+    """Whether the part folded over lies on layers an earlier fold laid: a package, laid
+    down short of its mirror image and straight down (:mod:`~domain.planning.fold_motion`).
+    Set by :func:`fold_options`."""
 
     @property
     def direction(self) -> Point:
@@ -86,7 +90,9 @@ def fold_options(category: GarmentCategory | str, index: int, names: Sequence[st
             out.append(alternative(tuple(names), np.asarray(polygon, dtype=np.float64)))
         except PlanningFailed:
             continue
-    return out
+    layered = index in _LAYERED.get(cat, ())
+    return [replace(f, layered=layered) for f in out]
+
 
 
 def fold_count(category: GarmentCategory | str) -> int:
@@ -391,3 +397,14 @@ _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
                             2: (_bottoms_in_half("in half again, crease over", after=2),)},
 }
 """Per category and fold: the alternatives :func:`fold_options` offers after the first."""
+
+_LAYERED: dict[GarmentCategory, tuple[int, ...]] = {
+    GarmentCategory.TOWEL: (1,),
+    GarmentCategory.SHORTS: (1,),
+    GarmentCategory.PANTS: (1, 2),
+    GarmentCategory.TSHIRT: (2,),
+    GarmentCategory.SHIRT: (2, 3, 4),
+}
+"""Per category, the folds (0-based, every option of them) whose folded part lies on layers
+that earlier folds laid: all but the first, except a top's second side fold (or sleeve),
+which folds its other side, still one layer."""

@@ -53,7 +53,8 @@ def signed_distance(xy: npt.ArrayLike, axis_point: npt.ArrayLike,
 
 def gfold_waypoints(grasp_xyz: npt.ArrayLike, axis_point: npt.ArrayLike,
                     axis_dir: npt.ArrayLike, peak_height_m: float = PEAK_HEIGHT_M,
-                    samples: int | None = None, *, end_lift_m: float = 0.0) -> Points3:
+                    samples: int | None = None, *, end_lift_m: float = 0.0,
+                    end_short_m: float = 0.0, drop_m: float = 0.0) -> Points3:
     """The g-fold path of one grasped point: (N, 3) world metres, start and end included
     (thesis §3.8, Fig. 3.10).
 
@@ -61,8 +62,12 @@ def gfold_waypoints(grasp_xyz: npt.ArrayLike, axis_point: npt.ArrayLike,
     (``axis_point`` (3,), horizontal direction ``axis_dir`` (3,)): from the grasp point up to
     ``peak_height_m`` above the axis, then down to the grasp point mirrored across the axis,
     raised by ``end_lift_m`` (the cloth's thickness, so the layer is laid onto the one below
-    rather than into it). ``samples`` points uniformly spaced along the path (by length);
-    by default one every centimetre.
+    rather than into it), and brought ``end_short_m`` back towards the axis (the length a
+    crease takes: see ``domain.planning.fold_motion.CREASE_ALLOWANCE_M``; never past the
+    axis). With ``drop_m`` the path rises straight up by that much first and ends straight
+    down by as much (at most half the peak's height), still symmetric about the axis.
+    ``samples`` points uniformly spaced along the path (by length); by default one
+    every centimetre.
     """
     g = np.asarray(grasp_xyz, dtype=np.float64)
     a = np.asarray(axis_point, dtype=np.float64)
@@ -70,9 +75,18 @@ def gfold_waypoints(grasp_xyz: npt.ArrayLike, axis_point: npt.ArrayLike,
     foot = a + float(np.dot(g - a, d)) * d  # the axis point closest to the grasp, in xy
     foot[2] = a[2]
     mirrored = 2.0 * foot - g
+    out_of_axis = mirrored - foot
+    out_of_axis[2] = 0.0
+    reach = float(np.linalg.norm(out_of_axis))
+    if end_short_m < 0.0:
+        raise InvalidInput("a g-fold cannot end beyond the grasp point's mirror image")
+    if reach > 1e-9:
+        mirrored -= out_of_axis / reach * min(end_short_m, reach)
     mirrored[2] = g[2] + end_lift_m
     peak = foot + np.array([0.0, 0.0, peak_height_m])
-    corners = np.stack([g, peak, mirrored])
+    rise = np.array([0.0, 0.0, min(max(drop_m, 0.0), 0.5 * peak_height_m)])
+    corners = (np.stack([g, g + rise, peak, mirrored + rise, mirrored]) if rise[2] > 0
+               else np.stack([g, peak, mirrored]))
     legs = np.linalg.norm(np.diff(corners, axis=0), axis=1)
     total = float(legs.sum())
     n = samples if samples is not None else max(2, math.ceil(total / WAYPOINT_STEP_M) + 1)

@@ -218,6 +218,23 @@ def cv2_contour(poly: np.ndarray) -> np.ndarray:
     return poly.astype(np.float32).reshape(-1, 1, 2)
 
 
+@pytest.mark.parametrize(("category", "layered"), [
+    (GarmentCategory.TOWEL, [False, True]),
+    (GarmentCategory.SHORTS, [False, True]),
+    (GarmentCategory.PANTS, [False, True, True]),
+    # A top's second side fold folds its other side: one layer still.
+    (GarmentCategory.TSHIRT, [False, False, True]),
+    (GarmentCategory.SHIRT, [False, False, True, True, True]),
+])
+def test_folds_over_layers_that_earlier_folds_laid_are_marked_layered(
+        category: GarmentCategory, layered: list[bool]) -> None:
+    names, poly = _pose(category, 2)
+    for s, expected in enumerate(layered, start=1):
+        options = fold_options(category, s - 1, names, poly)
+        assert [f.layered for f in options] == [expected] * len(options)
+        names, poly = _fold(names, poly, options[0], s)
+
+
 def test_a_fold_placed_by_a_vertex_that_was_not_fitted_fails_clearly() -> None:
     names, poly = _pose(GarmentCategory.TSHIRT, 1)
     with pytest.raises(PlanningFailed, match="no 'fold-1-start'"):

@@ -11,8 +11,10 @@ import pytest
 
 from domain.errors import InvalidInput
 from domain.planning.fold_motion import (
+    CREASE_ALLOWANCE_M,
     GRASP_HEIGHT_M,
     GRASP_INSET_M,
+    LAYER_DROP_M,
     OPEN_EDGE_INSET_M,
     ORIENTATIONS,
     PEAK_SHARE,
@@ -60,6 +62,20 @@ def test_an_open_edge_of_folded_layers_is_grasped_further_in() -> None:
     near = Fold("narrow", (np.array([0.06, 0.0]),), np.array([0.0, -0.1]),
                 np.array([0.0, 0.1]), open_edge=True)
     assert arm_folds(near, [0.0])[0].grasp[0] == pytest.approx(0.03)
+
+
+def test_folded_layers_are_laid_down_short_of_their_mirror_image_and_straight_down() -> None:
+    layered = dataclasses.replace(FOLD, layered=True)
+    for part in arm_folds(layered, [0.0, 0.0], thickness_m=0.005):
+        reach = 0.3 - GRASP_INSET_M
+        assert part.path[-1][0] == pytest.approx(-(reach - CREASE_ALLOWANCE_M))
+        assert part.path[-1][2] == pytest.approx(part.grasp[2] + 0.005)
+        # The last centimetres straight down onto the spot, the first straight up.
+        down = part.path[np.isclose(part.path[:, 0], part.path[-1][0])]
+        assert np.ptp(down[:, 2]) >= LAYER_DROP_M - 0.01
+        assert part.path[0][0] == pytest.approx(part.grasp[0])
+    # One layer is laid onto its mirror image.
+    assert arm_folds(FOLD, [0.0, 0.0])[0].path[-1][0] == pytest.approx(-(0.3 - GRASP_INSET_M))
 
 
 def test_the_path_ends_mirrored_over_the_axis_and_peaks_above_it() -> None:

@@ -43,6 +43,39 @@ def test_two_grasps_move_symmetrically_about_a_slanted_axis() -> None:
         assert np.all(np.diff(path[peak:, 2]) <= 0)
 
 
+def test_a_fold_of_folded_layers_lifts_and_lays_down_straight_and_ends_short() -> None:
+    # A grasp 25 cm from the axis x = 0; the path rises 5 cm straight up, crosses the axis
+    # at the peak, comes down to 5 cm above a point 3 cm short of its mirror image (the
+    # length the crease takes), and lays the layer down straight.
+    path = gfold_waypoints([0.25, 0.0, 0.01], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                           peak_height_m=0.2, end_short_m=0.03, drop_m=0.05)
+    np.testing.assert_allclose(path[-1], [-0.22, 0.0, 0.01], atol=1e-9)
+    first = path[path[:, 2] <= 0.06 + 1e-9][: 6]
+    assert np.allclose(first[:, 0], 0.25)  # straight up at the start...
+    last = path[(path[:, 0] <= -0.22 + 1e-9)]
+    # ...and straight down the last 5 cm (sampled every centimetre along the path).
+    assert 0.04 <= np.ptp(last[:, 2]) <= 0.05 + 1e-9
+    assert np.allclose(last[:, 0], -0.22)
+    peak = int(np.argmax(path[:, 2]))
+    assert abs(path[peak, 0]) < 0.01
+    assert path[peak, 2] == pytest.approx(0.2, abs=0.01)
+
+
+def test_without_a_shortened_end_the_straight_legs_keep_the_path_symmetric() -> None:
+    path = gfold_waypoints([0.2, 0.0, 0.01], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                           samples=81, drop_m=0.04)
+    np.testing.assert_allclose(path[::-1, 0], -path[:, 0], atol=1e-9)
+    np.testing.assert_allclose(path[::-1, 2], path[:, 2], atol=1e-9)
+
+
+def test_a_shortened_end_never_passes_the_axis() -> None:
+    path = gfold_waypoints([0.02, 0.0, 0.01], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                           peak_height_m=0.016, end_short_m=0.05)
+    assert path[-1, 0] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(InvalidInput, match="mirror"):
+        gfold_waypoints([0.2, 0, 0], [0, 0, 0], [0, 1, 0], end_short_m=-0.01)
+
+
 def test_a_vertical_axis_is_refused() -> None:
     with pytest.raises(InvalidInput, match="horizontal direction"):
         gfold_waypoints([0.2, 0, 0], [0, 0, 0], [0, 0, 1])
