@@ -61,9 +61,9 @@ class Fold:
     (not a crease): each of those layers' edges stops short of the one under it, so a grasp
     there reaches further in to pinch them all (:mod:`~domain.planning.fold_motion`)."""
     layered: bool = False
-    """Whether the part folded over lies on layers an earlier fold laid: a package, laid
-    down short of its mirror image and straight down (:mod:`~domain.planning.fold_motion`).
-    Set by :func:`fold_options`."""
+    """Whether the part folded over is laid as onto a package, on layers an earlier fold
+    laid: short of its mirror image and straight down (:mod:`~domain.planning.fold_motion`).
+    Set by :func:`fold_options` (see ``_LAYERED`` for the one fold over layers that is not)."""
 
     @property
     def direction(self) -> Point:
@@ -92,7 +92,6 @@ def fold_options(category: GarmentCategory | str, index: int, names: Sequence[st
             continue
     layered = index in _LAYERED.get(cat, ())
     return [replace(f, layered=layered) for f in out]
-
 
 
 def fold_count(category: GarmentCategory | str) -> int:
@@ -401,10 +400,13 @@ _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
 _LAYERED: dict[GarmentCategory, tuple[int, ...]] = {
     GarmentCategory.TOWEL: (1,),
     GarmentCategory.SHORTS: (1,),
-    GarmentCategory.PANTS: (1, 2),
+    GarmentCategory.PANTS: (1,),
     GarmentCategory.TSHIRT: (2,),
     GarmentCategory.SHIRT: (2, 3, 4),
 }
 """Per category, the folds (0-based, every option of them) whose folded part lies on layers
 that earlier folds laid: all but the first, except a top's second side fold (or sleeve),
-which folds its other side, still one layer."""
+which folds its other side, still one layer, and the pants' third fold. That one, a quarter
+of the legs' length held 4 cm in at the open end, lost more to the 3 cm it was laid short
+than the package it lies on kept (its IoU after the fold 0.73 over the pants of seeds 60-79
+against 0.80 with the plain g-fold, at d001c93)."""
