@@ -57,17 +57,11 @@ def segment(image: Image, model: BackgroundModel, *,
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (SEED_OPENING_PX, SEED_OPENING_PX))
     solid = cv2.morphologyEx(seeds.astype(np.uint8), cv2.MORPH_OPEN, kernel)
     trimap[seeds & (solid == 0)] = TRIMAP_UNKNOWN
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(solid, connectivity=8)
+    count, _, stats, _ = cv2.connectedComponentsWithStats(solid, connectivity=8)
     if count < 2:
         raise PerceptionFailed("no garment found: nothing in the image differs from the table")
-    # The region of interest bounds the large foreground parts: a garment's, which may come
-    # in pieces where it looks like the table, not the small blobs of a gripper at the edge.
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    big = 1 + np.nonzero(areas >= _ROI_PART * areas.max())[0]
-    ys, xs = np.nonzero(np.isin(labels, big))
     h, w = trimap.shape
-    y0, y1 = max(int(ys.min()) - ROI_MARGIN_PX, 0), min(int(ys.max()) + ROI_MARGIN_PX + 1, h)
-    x0, x1 = max(int(xs.min()) - ROI_MARGIN_PX, 0), min(int(xs.max()) + ROI_MARGIN_PX + 1, w)
+    y0, y1, x0, x1 = _region_of_interest(stats[1:].astype(np.int64), (h, w))
     crop = trimap[y0:y1, x0:x1]
     gc = np.full(crop.shape, cv2.GC_PR_BGD, dtype=np.uint8)
     gc[crop == TRIMAP_BACKGROUND] = cv2.GC_BGD
@@ -78,6 +72,31 @@ def segment(image: Image, model: BackgroundModel, *,
     if not mask.any():
         raise PerceptionFailed("no garment found: GrabCut left no foreground")
     return mask
+
+
+def _region_of_interest(stats: npt.NDArray[np.int64], shape: tuple[int, int]
+                        ) -> tuple[int, int, int, int]:
+    """Rows ``y0:y1`` and columns ``x0:x1`` of the region GrabCut runs on, from the
+    foreground parts' ``cv2.connectedComponentsWithStats`` rows (background row dropped).
+
+    It bounds the large parts (a garment's, which may come in pieces where it looks like the
+    table), not the small blobs of a gripper at the edge, plus a margin; then every smaller
+    part that reaches into it, until none does. A long sleeve that the seeds' opening cut
+    off at its narrow root is a small part beside the body: left out, the region's edge had
+    cut it off (a shirt with raised sleeves, seed 74: IoU 0.90 with the true mask)."""
+    areas = stats[:, cv2.CC_STAT_AREA]
+    x, y = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    right, bottom = x + stats[:, cv2.CC_STAT_WIDTH], y + stats[:, cv2.CC_STAT_HEIGHT]
+    taken = areas >= _ROI_PART * areas.max()
+    while True:
+        x0, x1 = int(x[taken].min()) - ROI_MARGIN_PX, int(right[taken].max()) + ROI_MARGIN_PX
+        y0, y1 = int(y[taken].min()) - ROI_MARGIN_PX, int(bottom[taken].max()) + ROI_MARGIN_PX
+        reaching = ~taken & (x < x1) & (right > x0) & (y < y1) & (bottom > y0)
+        if not reaching.any():
+            break
+        taken |= reaching
+    h, w = shape
+    return max(y0, 0), min(y1, h), max(x0, 0), min(x1, w)
 
 
 def _grabcut(bgr: npt.NDArray[np.uint8], gc: npt.NDArray[np.uint8], iterations: int,
