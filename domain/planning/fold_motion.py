@@ -80,7 +80,7 @@ shortens the fold (a T-shirt's second side fold, seed 63: 0.89 against 0.94), so
 to folds over layers. Seeds 60-68, both against the straight descent alone: towels 0.93 and
 0.92 against 0.85 and 0.83, T-shirts 0.83 and 0.83 against 0.78 and a failed plan, shorts
 0.86 and 0.78 against 0.90 and 0.79, pants 0.77 and 0.68 against 0.84 and 0.70: the pants'
-third fold is therefore not laid as a package (``fold_plans._LAYERED``)."""
+folds are therefore not laid as packages (``fold_plans._LAYERED``)."""
 LAYER_DROP_M = 0.05
 """A g-fold over folded layers lifts its grasp straight up by this much first and lays it
 straight down the last this much (at most half the peak's height): coming down along the

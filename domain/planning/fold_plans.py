@@ -63,7 +63,7 @@ class Fold:
     layered: bool = False
     """Whether the part folded over is laid as onto a package, on layers an earlier fold
     laid: short of its mirror image and straight down (:mod:`~domain.planning.fold_motion`).
-    Set by :func:`fold_options` (see ``_LAYERED`` for the one fold over layers that is not)."""
+    Set by :func:`fold_options` (see ``_LAYERED`` for the folds over layers that are not)."""
 
     @property
     def direction(self) -> Point:
@@ -400,13 +400,15 @@ _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
 _LAYERED: dict[GarmentCategory, tuple[int, ...]] = {
     GarmentCategory.TOWEL: (1,),
     GarmentCategory.SHORTS: (1,),
-    GarmentCategory.PANTS: (1,),
+    GarmentCategory.PANTS: (),
     GarmentCategory.TSHIRT: (2,),
     GarmentCategory.SHIRT: (2, 3, 4),
 }
 """Per category, the folds (0-based, every option of them) whose folded part lies on layers
 that earlier folds laid: all but the first, except a top's second side fold (or sleeve),
-which folds its other side, still one layer, and the pants' third fold. That one, a quarter
-of the legs' length held 4 cm in at the open end, lost more to the 3 cm it was laid short
-than the package it lies on kept (its IoU after the fold 0.73 over the pants of seeds 60-79
-against 0.80 with the plain g-fold, at d001c93)."""
+which folds its other side, still one layer, and the pants' folds. Those, a half and a
+quarter of the legs' length, lost more to the 3 cm they were laid short than the package
+they lie on kept. The pants of seeds 60-79, their IoU after the second and third folds:
+0.89 and 0.73 (0 of 4 done) laid as packages, 0.89 and 0.69 (0 of 4) with the third laid plainly,
+0.89 and 0.80 (1 of 4 done, and a third fold at 0.81 whose fit failed) with both laid
+plainly."""

@@ -221,8 +221,8 @@ def cv2_contour(poly: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize(("category", "layered"), [
     (GarmentCategory.TOWEL, [False, True]),
     (GarmentCategory.SHORTS, [False, True]),
-    # The pants' third fold, short, lost more to the shorter end than it gained.
-    (GarmentCategory.PANTS, [False, True, False]),
+    # The pants' folds, short, lost more to the shorter end than they gained.
+    (GarmentCategory.PANTS, [False, False, False]),
     # A top's second side fold folds its other side: one layer still.
     (GarmentCategory.TSHIRT, [False, False, True]),
     (GarmentCategory.SHIRT, [False, False, True, True, True]),
