@@ -190,6 +190,48 @@ def perceive_hanging_cmd(
     console.print(" ".join(f"{k} {v:.1f} ms" for k, v in timings.items()), highlight=False)
 
 
+@perceive_cli.command("folded")
+def perceive_folded_cmd(
+    rgb: Annotated[Path, typer.Option(help="Top-view RGB image of a folded garment.")],
+    depth: Annotated[Path, typer.Option(help="Its registered depth PNG: uint16 millimetres, "
+                                        "0 = missing.")],
+    background: Annotated[Path | None, typer.Option(
+        help="Background model file (JSON), or an image of the empty table. Default: the "
+             "model of the simulated table.")] = None,
+    fx: Annotated[float, typer.Option(help="The camera's focal length in pixels: sizes the "
+                                      "2 cm disc of §5.2.")] = 570.3,
+    as_json: JsonOpt = False,
+) -> None:
+    """Find a folded garment's top layers and the folding axis of the one to unfold first:
+    segment, heights above the fitted table, EM, graph cut, axis (ch. 5). No fold found:
+    empty top_layers, exit 0."""
+    from app.folded_eval import read_depth, result_json
+    from app.perception_files import load_background, read_rgb
+    from domain.perception.folded_layers import perceive_folded
+
+    try:
+        image = read_rgb(rgb)
+        found = perceive_folded(image, read_depth(depth), load_background(background), fx=fx)
+    except Exception as exc:
+        raise _fail(exc) from None
+    result = result_json(found)
+    if as_json:
+        print(json.dumps(result))
+        return
+    if not found.top_layers:
+        console.print("no fold found: the garment lies in one layer", highlight=False)
+    for k, layer in enumerate(result["top_layers"]):
+        mark = " (unfold first)" if k == found.chosen else ""
+        console.print(f"top layer {k}{mark}: {layer['area_px']} px, "
+                      f"{len(layer['polygon'])}-point outline", highlight=False)
+    if found.top_layers:
+        console.print(f"axis: {result['axis']}", highlight=False)
+    console.print(f"heights: bottom {result['mu_b_mm']} mm, top {result['mu_t_mm']} mm, "
+                  f"sigma {result['sigma_mm']} mm", highlight=False)
+    console.print(" ".join(f"{k} {v:.1f} ms" for k, v in found.timings_ms.items()),
+                  highlight=False)
+
+
 @eval_cli.command("spread")
 def eval_spread_cmd(
     dataset: Annotated[Path, typer.Option(help="Folder of annotated spread samples.")],
@@ -234,6 +276,39 @@ def eval_spread_cmd(
     for table in report_table(report):
         console.print(table)
     console.print(f"histogram: {out}", highlight=False)
+
+
+@eval_cli.command("folded")
+def eval_folded_cmd(
+    dataset: Annotated[Path, typer.Option(help="Folder of folded samples (foldcell sim "
+                                          "dataset --scenario folded).")],
+    background: Annotated[Path | None, typer.Option(
+        help="Background model file or empty-table image; default: the simulated table's.")]
+    = None,
+    limit: Annotated[int | None, typer.Option(help="Only the first N samples.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """The analogue of thesis Table 5.1: layers and folding axis found, failures by cause,
+    the layer boundary's displacement."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from app.folded_eval import evaluate_folded, report_json, table
+    from app.perception_files import load_background
+
+    try:
+        bg = load_background(background)
+        with Progress(TextColumn("folded samples"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as bar:
+            task = bar.add_task("", total=None)
+            scores = evaluate_folded(dataset, bg, limit=limit,
+                                     progress=lambda i, n: bar.update(task, completed=i,
+                                                                      total=n))
+    except Exception as exc:
+        raise _fail(exc) from None
+    if as_json:
+        print(json.dumps(report_json(scores)))
+        return
+    console.print(table(scores))
 
 
 @eval_cli.command("ctu")

@@ -1,0 +1,203 @@
+"""``foldcell perceive folded`` and ``eval folded``: the folded-layer perception on files
+(thesis ch. 5, Table 5.1).
+
+A sample of ``foldcell sim dataset --scenario folded`` is ``NNNN.json`` with its
+``NNNN_rgb.png``, ``NNNN_depth.png`` (uint16 mm, 0 = missing) and, per fold, a top-layer mask
+and the true axis's ends in pixels. A sample succeeds when the chosen top layer overlaps a
+true one by IoU >= :data:`MIN_TOP_IOU` and its axis is within :data:`MAX_AXIS_DEG` and
+:data:`MAX_AXIS_MM` of that fold's axis.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from rich.table import Table
+
+from app.perception_files import read_json, read_mask, read_rgb
+from domain.errors import InvalidInput, PerceptionFailed, UnreadableFile
+from domain.perception.background import BackgroundModel
+from domain.perception.contour import Mask
+from domain.perception.folded_layers import DEFAULT_FX, FoldedLayers, perceive_folded
+from domain.perception.height_map import DepthMm, depth_from_png
+
+MIN_TOP_IOU = 0.7
+MAX_AXIS_DEG = 10.0
+MAX_AXIS_MM = 20.0
+
+
+def read_depth(path: Path) -> DepthMm:
+    """A uint16 millimetre depth PNG as millimetres, NaN where it is 0."""
+    if not Path(path).is_file():
+        raise UnreadableFile(f"no depth image {path}")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 2 or img.dtype != np.uint16:
+        raise UnreadableFile(f"{path} is not a single-channel uint16 depth PNG (millimetres)")
+    return depth_from_png(np.asarray(img, dtype=np.uint16))
+
+
+def result_json(found: FoldedLayers) -> dict[str, Any]:
+    """The contract of ``perceive folded --json``."""
+    return {
+        "top_layers": [{"polygon": [[round(float(x), 1), round(float(y), 1)]
+                                    for x, y in layer.polygon],
+                        "area_px": layer.area_px} for layer in found.top_layers],
+        "chosen": found.chosen,
+        "axis": None if found.axis is None else [[round(float(x), 1), round(float(y), 1)]
+                                                 for x, y in found.axis],
+        "mu_b_mm": round(found.heights.mu_bottom_mm, 3),
+        "mu_t_mm": round(found.heights.mu_top_mm, 3),
+        "sigma_mm": round(found.heights.sigma_mm, 3),
+        "timings_ms": {k: round(v, 1) for k, v in found.timings_ms.items()},
+    }
+
+
+@dataclass
+class FoldedScore:
+    """One sample scored."""
+
+    name: str
+    category: str
+    success: bool
+    cause: str | None
+    """``layers`` or ``axis`` when not a success."""
+    top_iou: float
+    axis_deg: float | None
+    axis_mm: float | None
+    displacement_mm: list[float] = field(default_factory=list)
+    """Each detected layer-boundary pixel's distance to the true boundary (successes)."""
+    total_ms: float = 0.0
+
+
+def _inner_boundary(top: Mask, garment: Mask) -> Mask:
+    """The pixels of ``top`` next to the garment's other pixels: the boundary between the
+    layers, not the garment's outline."""
+    below = (garment & ~top).astype(np.uint8)
+    near = cv2.dilate(below, np.ones((3, 3), np.uint8)).astype(bool)
+    out: Mask = top & near
+    return out
+
+
+def _axis_errors(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64],
+                 mm_per_px: float) -> tuple[float, float]:
+    """The angle (°) between two axes and the distance (mm) of the true axis's middle from
+    the found axis's line."""
+    d1, d2 = found[1] - found[0], truth[1] - truth[0]
+    cos = abs(float(d1 @ d2)) / float(np.linalg.norm(d1) * np.linalg.norm(d2))
+    angle = float(np.degrees(np.arccos(min(cos, 1.0))))
+    n = np.array([-d1[1], d1[0]]) / np.linalg.norm(d1)
+    mid = truth.mean(axis=0)
+    return angle, abs(float((mid - found[0]) @ n)) * mm_per_px
+
+
+def score_sample(path: Path, background: BackgroundModel) -> FoldedScore:
+    """Perceive one sample and score it against its ground truth."""
+    meta = read_json(path)
+    stem = path.with_suffix("")
+    rgb = read_rgb(Path(f"{stem}_rgb.png"))
+    depth = read_depth(Path(f"{stem}_depth.png"))
+    fx = float(meta.get("intrinsics", {}).get("fx", DEFAULT_FX))
+    mm_per_px = float(meta["mm_per_px"])
+    truths = [(read_mask(path.with_name(f["top_layer_mask"]), rgb.shape[:2]),
+               np.asarray(f["axis_px"], dtype=np.float64)) for f in meta["folds"]]
+    garment_truth = read_mask(path.with_name(meta["mask"]), rgb.shape[:2])
+    category = str(meta["category"])
+    try:
+        found = perceive_folded(rgb, depth, background, fx=fx)
+    except PerceptionFailed:
+        return FoldedScore(path.stem, category, False, "layers", 0.0, None, None)
+    total = found.timings_ms.get("total", 0.0)
+    if found.chosen is None:
+        return FoldedScore(path.stem, category, False, "layers", 0.0, None, None,
+                           total_ms=total)
+    chosen = found.top_layers[found.chosen].mask
+    ious = [float((chosen & t).sum()) / float((chosen | t).sum()) for t, _ in truths]
+    k = int(np.argmax(ious))
+    truth_top, truth_axis = truths[k]
+    if ious[k] < MIN_TOP_IOU:
+        return FoldedScore(path.stem, category, False, "layers", ious[k], None, None,
+                           total_ms=total)
+    boundary = _inner_boundary(chosen, found.mask)
+    true_boundary = _inner_boundary(truth_top, garment_truth)
+    distance = cv2.distanceTransform((~true_boundary).astype(np.uint8), cv2.DIST_L2, 5)
+    displacement = [float(d) * mm_per_px for d in distance[boundary]]
+    if found.axis is None:
+        return FoldedScore(path.stem, category, False, "axis", ious[k], None, None,
+                           total_ms=total)
+    angle, offset = _axis_errors(found.axis, truth_axis, mm_per_px)
+    ok = angle <= MAX_AXIS_DEG and offset <= MAX_AXIS_MM
+    return FoldedScore(path.stem, category, ok, None if ok else "axis", ious[k], angle,
+                       offset, displacement if ok else [], total)
+
+
+def evaluate_folded(folder: Path, background: BackgroundModel, *, limit: int | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> list[FoldedScore]:
+    """Score every folded sample in ``folder`` (name order; the first ``limit``)."""
+    if not Path(folder).is_dir():
+        raise UnreadableFile(f"no dataset folder {folder}")
+    paths = [p for p in sorted(Path(folder).glob("[0-9]*.json"))
+             if isinstance(meta := read_json(p), dict) and meta.get("scenario") == "folded"]
+    if not paths:
+        raise InvalidInput(f"{folder} holds no folded samples (foldcell sim dataset "
+                           "--scenario folded)")
+    paths = paths[:limit] if limit is not None else paths
+    scores = []
+    for i, path in enumerate(paths):
+        scores.append(score_sample(path, background))
+        if progress is not None:
+            progress(i + 1, len(paths))
+    return scores
+
+
+def _summary(scores: list[FoldedScore]) -> dict[str, Any]:
+    points = [d for s in scores for d in s.displacement_mm]
+    return {
+        "success": sum(s.success for s in scores), "total": len(scores),
+        "failures": {c: sum(s.cause == c for s in scores) for c in ("layers", "axis")},
+        "displacement_mm": {"mean": round(statistics.fmean(points), 2) if points else None,
+                            "std": round(statistics.pstdev(points), 2) if points else None},
+    }
+
+
+def report_json(scores: list[FoldedScore]) -> dict[str, Any]:
+    """The JSON of ``eval folded``: per category and overall, and the median time."""
+    categories = sorted({s.category for s in scores})
+    times = [s.total_ms for s in scores if s.total_ms > 0]
+    return {
+        "categories": {c: _summary([s for s in scores if s.category == c])
+                       for c in categories},
+        "overall": _summary(scores),
+        "median_ms": round(statistics.median(times), 1) if times else None,
+        "samples": [{"name": s.name, "category": s.category, "success": s.success,
+                     "cause": s.cause, "top_iou": round(s.top_iou, 3),
+                     "axis_deg": None if s.axis_deg is None else round(s.axis_deg, 2),
+                     "axis_mm": None if s.axis_mm is None else round(s.axis_mm, 2)}
+                    for s in scores],
+    }
+
+
+def table(scores: list[FoldedScore]) -> Table:
+    """The analogue of thesis Table 5.1."""
+    data = report_json(scores)
+    out = Table(title="Folded layers and axis (thesis Table 5.1)")
+    for col in ("garment", "success", "layers", "axis", "displac. mean (mm)", "stdev (mm)"):
+        out.add_column(col)
+
+    def row(name: str, s: dict[str, Any]) -> list[str]:
+        d = s["displacement_mm"]
+        return [name, f"{s['success']} / {s['total']}", str(s["failures"]["layers"]),
+                str(s["failures"]["axis"]), "–" if d["mean"] is None else str(d["mean"]),
+                "–" if d["std"] is None else str(d["std"])]
+
+    for name, s in data["categories"].items():
+        out.add_row(*row(name, s))
+    out.add_row(*row("total", data["overall"]), style="bold")
+    out.caption = f"median perception time {data['median_ms']} ms per RGB-D pair"
+    return out
