@@ -329,11 +329,13 @@ def sim_dataset(
     = False,
     items: Annotated[int | None, typer.Option(
         help="hanging: garment items per category (issue 9: 6), each hung by random points "
-             "and by its lowest point.")] = None,
+             "and by its lowest point; folded: garment items in all, cycled through the "
+             "categories (issue 8: 13).")] = None,
     per_item: Annotated[int, typer.Option(
-        help="hanging with --items: sequences per item and grasp (issue 9: 20).")] = 20,
+        help="with --items: hanging sequences per item and grasp (issue 9: 20), or folded "
+             "configurations per item (issue 8: 15).")] = 20,
     shard: Annotated[str, typer.Option(
-        help="hanging with --items: make only part I of N (I/N), for N runs side by side.")]
+        help="with --items: make only part I of N (I/N), for N runs side by side.")]
     = "0/1",
     mesh_vertices: Annotated[int | None, typer.Option(
         help="hanging with --items: cloth mesh vertices (default: the config's "
@@ -361,6 +363,9 @@ def sim_dataset(
                 raise typer.Exit(1)
             sim = settings.sim.model_copy(update={"mesh_vertices": mesh_vertices})
             settings = settings.model_copy(update={"sim": sim})
+        if scenario == "folded":
+            _folded_items(settings, out, items, per_item, seed, garment or [], shard)
+            return
         _hanging_items(settings, scenario, out, items, per_item, seed, garment or [], shard)
         return
     try:
@@ -383,6 +388,39 @@ def sim_dataset(
             _error(exc.code, exc.message)
             raise typer.Exit(1) from None
     console.print(f"{len(written)} samples in {out}", highlight=False)
+
+
+def _folded_items(settings: Settings, out: Path, items: int, per_item: int, seed: int,
+                  garments: list[str], shard: str) -> None:
+    from rich.progress import Progress
+
+    from app.folded_dataset import FAILED_FILE, folded_dataset, folded_samples
+    from app.hanging_dataset import parse_shard
+    from domain.errors import FoldcellError
+    from domain.garments import GarmentCategory
+
+    try:
+        categories = [GarmentCategory(g) for g in garments] or list(GarmentCategory)
+        part = parse_shard(shard)
+        total = len(folded_samples(items, per_item, seed, categories))
+        with Progress(console=err_console, transient=False) as bar:
+            task = bar.add_task("folded samples", total=None)
+            written = folded_dataset(
+                settings, out, items=items, per_item=per_item, seed=seed,
+                categories=categories, shard=part,
+                progress=lambda done, todo: bar.update(task, completed=done, total=todo))
+    except ValueError as exc:
+        _error("invalid_input", str(exc))
+        raise typer.Exit(1) from None
+    except FoldcellError as exc:
+        _error(exc.code, exc.message)
+        raise typer.Exit(1) from None
+    done = len(list(out.glob("[0-9][0-9][0-9][0-9].json")))
+    failed = out / FAILED_FILE
+    given_up = len(failed.read_text().splitlines()) if failed.exists() else 0
+    console.print(f"{len(written)} samples made now; {done} of {total} in {out}"
+                  + (f" ({given_up} given up, see {failed})" if given_up else ""),
+                  highlight=False)
 
 
 def _hanging_items(settings: Settings, scenario: str, out: Path, items: int, per_item: int,

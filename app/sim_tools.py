@@ -112,7 +112,7 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
             else:
                 chosen = [order[i]] if order is not None else garments
                 cell.workspace.prepare(scenario, chosen, seed + i)
-                written.append(_top_sample(cell, stem, seed + i, scenario))
+                written.append(top_sample(cell, stem, seed + i, scenario))
             if progress is not None:
                 progress(i + 1, count)
     return written
@@ -120,7 +120,10 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
 
 # -- samples ------------------------------------------------------------------------------
 
-def _top_sample(cell: SimCell, stem: Path, seed: int, scenario: Scenario) -> Path:
+def top_sample(cell: SimCell, stem: Path, seed: int, scenario: Scenario,
+               extra: dict[str, Any] | None = None) -> Path:
+    """The top view of the scene laid out, its mask and ground truth (``extra`` added to
+    the JSON, which is written last)."""
     frame, mask = cell.truth.capture_with_mask("top")
     _write_frame(stem, frame, mask)
     meta = _frame_meta(frame, stem, "top")
@@ -135,6 +138,7 @@ def _top_sample(cell: SimCell, stem: Path, seed: int, scenario: Scenario) -> Pat
             layers.append({"top_layer_mask": path.name, "axis_px": [list(axis[0]),
                                                                    list(axis[1])]})
         meta["folds"] = layers
+    meta.update(extra or {})
     return _write_json(stem, meta)
 
 

@@ -480,19 +480,22 @@ def _mean_edge_m(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer]
 
 
 def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
-                   rng: np.random.Generator, folds: int | None = None) -> FoldedTruth:
+                   rng: np.random.Generator, folds: int | None = None, *,
+                   item: int | None = None) -> FoldedTruth:
     """The ``folded`` scenario: a garment spread on the table, then folded ``folds`` (1 or 2)
     times over random axes whose top layers do not overlap (thesis §5.1, Fig. 5.1c).
 
     ``folds=None`` draws one or two folds, and folds once where no two fit (some long-sleeved
     shirts); an explicit count that does not fit raises ``InvalidInput``. Folds by the set-up
     hinge (:func:`hinge_fold`), then stacks each top layer at the cloth's thickness
-    (:func:`stack_layer`). Returns the axes and top layers as ground truth.
+    (:func:`stack_layer`). Returns the axes and top layers as ground truth. ``item``: the
+    garment is that item of its category (``SimWorkspace.item_shape``), else drawn from
+    ``rng``.
     """
     if folds not in (None, 1, 2):
         raise InvalidInput("the folded scenario folds once or twice")
     world = workspace.world
-    garment = workspace._spawn(category, rng, warp_m=0.01)
+    garment = workspace._spawn(category, rng, warp_m=0.01, item=item)
     world.step(workspace.settle_steps)
     thickness = CLOTH_THICKNESS_M[category]
     verts = garment.vertices(world)

@@ -123,8 +123,12 @@ class SimWorkspace(Workspace):
         for name in self.world.arms:
             self.world.place_arm(name, PANDA_HOME, FINGER_OPEN_M)
 
-    def prepare(self, scenario: Scenario, garments: Sequence[str], seed: int | None) -> None:
-        """Lay out ``scenario`` with ``garments`` (categories; random when empty)."""
+    def prepare(self, scenario: Scenario, garments: Sequence[str], seed: int | None, *,
+                item: int | None = None) -> None:
+        """Lay out ``scenario`` with ``garments`` (categories; random when empty).
+        ``item``: a ``folded`` garment is that item of its category (:meth:`item_shape`)."""
+        if item is not None and scenario is not Scenario.FOLDED:
+            raise InvalidInput("garment items are laid out folded only (prepare, item=)")
         rng = np.random.default_rng(seed)
         categories = [GarmentCategory(g) for g in garments]
         self.reset()
@@ -136,7 +140,7 @@ class SimWorkspace(Workspace):
         elif scenario is Scenario.FOLDED:
             from adapters.sim.folding import lay_out_folded
 
-            self.folded = lay_out_folded(self, _one(categories, rng), rng)
+            self.folded = lay_out_folded(self, _one(categories, rng), rng, item=item)
             # The layers' pins hold the top layer at the cloth's thickness; a grasp (the
             # unfolding) must be free to lift it.
             self.world.grasp_hooks.append(self.folded.release)

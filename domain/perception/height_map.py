@@ -87,16 +87,15 @@ def fit_table_plane(depth_mm: DepthMm, pixels: npt.NDArray[np.int64],
     a = np.column_stack([cols[ok], rows[ok], np.ones(int(ok.sum()))]).astype(np.float64)
     d = d[ok]
     samples = rng.integers(0, len(d), size=(iterations, 3))
-    best: npt.NDArray[np.bool_] | None = None
-    for idx in samples:
-        m = a[idx]
-        if abs(np.linalg.det(m)) < 1e-9:  # collinear pixels
-            continue
-        coef = np.linalg.solve(m, d[idx])
-        inliers = np.abs(a @ coef - d) <= tolerance_mm
-        if best is None or int(inliers.sum()) > int(best.sum()):
-            best = inliers
-    if best is None or int(best.sum()) < 3:
+    # All hypotheses at once: a batch of 3x3 systems, then every point against every plane.
+    m, rhs = a[samples], d[samples]
+    usable = np.abs(np.linalg.det(m)) > 1e-9  # three collinear pixels span no plane
+    if not usable.any():
+        raise PerceptionFailed("no plane fits the table's depths around the garment")
+    coefs = np.linalg.solve(m[usable], rhs[usable][:, :, None])[:, :, 0]
+    support = (np.abs(coefs @ a.T - d[None, :]) <= tolerance_mm).sum(axis=1)
+    best = np.abs(a @ coefs[int(np.argmax(support))] - d) <= tolerance_mm
+    if int(best.sum()) < 3:
         raise PerceptionFailed("no plane fits the table's depths around the garment")
     coef, *_ = np.linalg.lstsq(a[best], d[best], rcond=None)
     return float(coef[0]), float(coef[1]), float(coef[2])

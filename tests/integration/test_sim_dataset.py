@@ -125,3 +125,25 @@ def test_the_item_options_of_a_hanging_data_set_go_together(tmp_path):
     assert result.exit_code == 1
     assert "3 items or more" in result.stderr
     assert not (tmp_path / "d").exists()  # nothing was written
+
+
+def test_a_folded_data_set_of_items_lays_each_item_out_and_keeps_what_it_made(tmp_path):
+    from typer.testing import CliRunner
+
+    from app.cli import cli
+
+    runner = CliRunner()
+    args = ["sim", "dataset", "--scenario", "folded", "--items", "2", "--per-item", "1",
+            "--seed", "2017", "--out", str(tmp_path)]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert "2 samples made now; 2 of 2" in result.output
+    metas = [json.loads((tmp_path / f"{k:04d}.json").read_text()) for k in range(2)]
+    assert [m["item"] for m in metas] == ["towel-0", "shorts-0"]
+    assert [m["category"] for m in metas] == ["towel", "shorts"]
+    assert all(m["folds"] for m in metas)
+    manifest = json.loads((tmp_path / "dataset.json").read_text())
+    assert manifest["made_by"].endswith("--items 2 --per-item 1 --seed 2017")
+    again = runner.invoke(cli, args)  # an interrupted run goes on: nothing left to make
+    assert again.exit_code == 0, again.output
+    assert "0 samples made now; 2 of 2" in again.output
