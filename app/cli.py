@@ -340,6 +340,9 @@ def sim_dataset(
     mesh_vertices: Annotated[int | None, typer.Option(
         help="hanging with --items: cloth mesh vertices (default: the config's "
              "sim.mesh_vertices).")] = None,
+    view: Annotated[str, typer.Option(
+        help="folded with --items: the top camera (1.5 m up) or a wrist camera looking "
+             "straight down from 0.8 m (wrist; thesis §5.2).")] = "top",
     config: ConfigOpt = None,
 ) -> None:
     """Write labelled samples (RGB, depth, mask, JSON ground truth) of simulated scenes."""
@@ -349,8 +352,10 @@ def sim_dataset(
     from domain.errors import FoldcellError
 
     settings = _settings(config)
-    if items is None and (mesh_vertices is not None or shard != "0/1" or per_item != 20):
-        _error("invalid_input", "--per-item, --shard and --mesh-vertices go with --items")
+    if items is None and (mesh_vertices is not None or shard != "0/1" or per_item != 20
+                          or view != "top"):
+        _error("invalid_input",
+               "--per-item, --shard, --mesh-vertices and --view go with --items")
         raise typer.Exit(1)
     if items is not None and (count is not None or mix is not None or empty_table):
         _error("invalid_input", "--items makes its own count: without --count, --mix and "
@@ -364,7 +369,7 @@ def sim_dataset(
             sim = settings.sim.model_copy(update={"mesh_vertices": mesh_vertices})
             settings = settings.model_copy(update={"sim": sim})
         if scenario == "folded":
-            _folded_items(settings, out, items, per_item, seed, garment or [], shard)
+            _folded_items(settings, out, items, per_item, seed, garment or [], shard, view)
             return
         _hanging_items(settings, scenario, out, items, per_item, seed, garment or [], shard)
         return
@@ -391,7 +396,7 @@ def sim_dataset(
 
 
 def _folded_items(settings: Settings, out: Path, items: int, per_item: int, seed: int,
-                  garments: list[str], shard: str) -> None:
+                  garments: list[str], shard: str, view: str) -> None:
     from rich.progress import Progress
 
     from app.folded_dataset import FAILED_FILE, folded_dataset, folded_samples
@@ -407,7 +412,7 @@ def _folded_items(settings: Settings, out: Path, items: int, per_item: int, seed
             task = bar.add_task("folded samples", total=None)
             written = folded_dataset(
                 settings, out, items=items, per_item=per_item, seed=seed,
-                categories=categories, shard=part,
+                categories=categories, shard=part, view=view,
                 progress=lambda done, todo: bar.update(task, completed=done, total=todo))
     except ValueError as exc:
         _error("invalid_input", str(exc))

@@ -3,6 +3,11 @@ items, each laid out folded in several configurations.
 
     foldcell sim dataset --scenario folded --items 13 --per-item 15 --seed 2017 --out DIR
 
+``--view wrist`` looks with the right arm's wrist camera straight down at the garment from
+``LOOK_HEIGHT_M`` (0.8 m: thesis §5.2 takes its RGB-D pair from the wrist's sensor), the
+left arm's where the right cannot get there; ``--view top`` (the default) uses the top
+camera, 1.5 m up, whose depth steps by 6.5 mm, more than a folded layer's thickness.
+
 Item k is the (k // 5)-th item (``SimWorkspace.item_shape``: size, proportions, material) of
 the k-th category in turn (towel, shorts, pants, T-shirt, shirt, towel, ...), as the thesis
 posed each of its 13 garments in 15 folded configurations. Sample ``k * per_item + j`` is
@@ -20,13 +25,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from adapters.sim.cell import SimCell
 from app.bootstrap import sim_cell
 from app.settings import Settings
 from app.sim_tools import Progress, top_sample
-from domain.errors import InvalidInput
+from domain.errors import InvalidInput, PlanningFailed
 from domain.garments import GarmentCategory
 from domain.jobs import Scenario
 
+VIEWS = ("top", "wrist")
 RETRIES = 3
 RETRY_STRIDE = 100_000
 FAILED_FILE = "failed.jsonl"
@@ -72,13 +79,15 @@ def folded_samples(items: int, per_item: int, seed: int,
 
 def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, seed: int,
                    categories: Sequence[GarmentCategory] = tuple(GarmentCategory),
-                   shard: tuple[int, int] = (0, 1), progress: Progress | None = None
-                   ) -> list[Path]:
-    """Make the samples of ``shard`` not made (or given up on) yet; returns the JSON files
-    written now."""
+                   shard: tuple[int, int] = (0, 1), view: str = "top",
+                   progress: Progress | None = None) -> list[Path]:
+    """Make the samples of ``shard`` not made (or given up on) yet, seen from ``view``
+    (``top`` or ``wrist``); returns the JSON files written now."""
+    if view not in VIEWS:
+        raise InvalidInput(f"--view is top or wrist, not {view!r}")
     planned = folded_samples(items, per_item, seed, categories)
     out.mkdir(parents=True, exist_ok=True)
-    _write_manifest(out, categories, items, per_item, seed)
+    _write_manifest(out, categories, items, per_item, seed, view)
     failed = _failed(out)
     todo = [s for s in planned if s.number % shard[1] == shard[0]
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
@@ -91,12 +100,14 @@ def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, 
                 try:
                     cell.workspace.prepare(Scenario.FOLDED, [sample.category.value], laid_seed,
                                            item=sample.item)
-                except InvalidInput as exc:  # the cloth blew up laying it out
+                    camera = "top" if view == "top" else _look(cell)
+                except (InvalidInput, PlanningFailed) as exc:  # blew up; out of the arms' reach
                     reasons.append(exc.message)
                     continue
                 written.append(top_sample(cell, out / sample.name, laid_seed, Scenario.FOLDED,
                                           extra={"item": sample.item_id,
-                                                 "configuration": sample.index}))
+                                                 "configuration": sample.index},
+                                          camera=camera))
                 break
             else:
                 with (out / FAILED_FILE).open("a") as log:
@@ -107,14 +118,25 @@ def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, 
     return written
 
 
+def _look(cell: SimCell) -> str:
+    """Look down at the garment's middle with a wrist camera; returns the camera's name."""
+    centre = cell.workspace.garments[0].vertices(cell.world)[:, :2].mean(axis=0)
+    xy = (float(centre[0]), float(centre[1]))
+    try:
+        return cell.look_down("right", xy)
+    except (InvalidInput, PlanningFailed):
+        cell.workspace.home_arms()
+        return cell.look_down("left", xy)
+
+
 def _write_manifest(out: Path, categories: Sequence[GarmentCategory], items: int,
-                    per_item: int, seed: int) -> None:
+                    per_item: int, seed: int, view: str) -> None:
     args = ["--scenario folded", f"--items {items}", f"--per-item {per_item}",
-            f"--seed {seed}"]
+            f"--seed {seed}", f"--view {view}"]
     if list(categories) != list(GarmentCategory):
         args += [f"-g {c.value}" for c in categories]
     meta = {"made_by": "foldcell sim dataset " + " ".join(args), "scenario": "folded",
-            "items": items, "per_item": per_item, "seed": seed,
+            "items": items, "per_item": per_item, "seed": seed, "view": view,
             "categories": [c.value for c in categories]}
     (out / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
 

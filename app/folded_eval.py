@@ -73,7 +73,13 @@ class FoldedScore:
     axis_mm: float | None
     displacement_mm: list[float] = field(default_factory=list)
     """Each detected layer-boundary pixel's distance to the true boundary (successes)."""
-    total_ms: float = 0.0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """The perception's steps (empty when it failed)."""
+
+    @property
+    def total_ms(self) -> float:
+        """The whole perception's time; 0 when it failed."""
+        return self.timings_ms.get("total", 0.0)
 
 
 def _inner_boundary(top: Mask, garment: Mask) -> Mask:
@@ -103,38 +109,45 @@ def score_sample(path: Path, background: BackgroundModel) -> FoldedScore:
     stem = path.with_suffix("")
     rgb = read_rgb(Path(f"{stem}_rgb.png"))
     depth = read_depth(Path(f"{stem}_depth.png"))
-    fx = float(meta.get("intrinsics", {}).get("fx", DEFAULT_FX))
-    mm_per_px = float(meta["mm_per_px"])
-    truths = [(read_mask(path.with_name(f["top_layer_mask"]), rgb.shape[:2]),
-               np.asarray(f["axis_px"], dtype=np.float64)) for f in meta["folds"]]
-    garment_truth = read_mask(path.with_name(meta["mask"]), rgb.shape[:2])
-    category = str(meta["category"])
+    try:
+        fx = float(meta.get("intrinsics", {}).get("fx", DEFAULT_FX))
+        mm_per_px = float(meta["mm_per_px"])
+        truths = [(read_mask(path.with_name(f["top_layer_mask"]), rgb.shape[:2]),
+                   np.asarray(f["axis_px"], dtype=np.float64).reshape(2, 2))
+                  for f in meta["folds"]]
+        garment_truth = read_mask(path.with_name(meta["mask"]), rgb.shape[:2])
+        category = str(meta["category"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InvalidInput(f"{path} is not a folded sample (needs mm_per_px, mask, category "
+                           f"and folds with top_layer_mask and axis_px): {exc!r}") from exc
+    if not truths:
+        raise InvalidInput(f"{path} is a folded sample without folds")
     try:
         found = perceive_folded(rgb, depth, background, fx=fx)
     except PerceptionFailed:
         return FoldedScore(path.stem, category, False, "layers", 0.0, None, None)
-    total = found.timings_ms.get("total", 0.0)
+    timings = found.timings_ms
     if found.chosen is None:
         return FoldedScore(path.stem, category, False, "layers", 0.0, None, None,
-                           total_ms=total)
+                           timings_ms=timings)
     chosen = found.top_layers[found.chosen].mask
     ious = [float((chosen & t).sum()) / float((chosen | t).sum()) for t, _ in truths]
     k = int(np.argmax(ious))
     truth_top, truth_axis = truths[k]
     if ious[k] < MIN_TOP_IOU:
         return FoldedScore(path.stem, category, False, "layers", ious[k], None, None,
-                           total_ms=total)
+                           timings_ms=timings)
     boundary = _inner_boundary(chosen, found.mask)
     true_boundary = _inner_boundary(truth_top, garment_truth)
     distance = cv2.distanceTransform((~true_boundary).astype(np.uint8), cv2.DIST_L2, 5)
     displacement = [float(d) * mm_per_px for d in distance[boundary]]
     if found.axis is None:
         return FoldedScore(path.stem, category, False, "axis", ious[k], None, None,
-                           total_ms=total)
+                           timings_ms=timings)
     angle, offset = _axis_errors(found.axis, truth_axis, mm_per_px)
     ok = angle <= MAX_AXIS_DEG and offset <= MAX_AXIS_MM
     return FoldedScore(path.stem, category, ok, None if ok else "axis", ious[k], angle,
-                       offset, displacement if ok else [], total)
+                       offset, displacement if ok else [], timings)
 
 
 def evaluate_folded(folder: Path, background: BackgroundModel, *, limit: int | None = None,
@@ -170,11 +183,15 @@ def report_json(scores: list[FoldedScore]) -> dict[str, Any]:
     """The JSON of ``eval folded``: per category and overall, and the median time."""
     categories = sorted({s.category for s in scores})
     times = [s.total_ms for s in scores if s.total_ms > 0]
+    steps = sorted({k for s in scores for k in s.timings_ms})
     return {
         "categories": {c: _summary([s for s in scores if s.category == c])
                        for c in categories},
         "overall": _summary(scores),
         "median_ms": round(statistics.median(times), 1) if times else None,
+        "median_step_ms": {k: round(statistics.median([s.timings_ms[k] for s in scores
+                                                        if k in s.timings_ms]), 1)
+                           for k in steps},
         "samples": [{"name": s.name, "category": s.category, "success": s.success,
                      "cause": s.cause, "top_iou": round(s.top_iou, 3),
                      "axis_deg": None if s.axis_deg is None else round(s.axis_deg, 2),
@@ -199,5 +216,7 @@ def table(scores: list[FoldedScore]) -> Table:
     for name, s in data["categories"].items():
         out.add_row(*row(name, s))
     out.add_row(*row("total", data["overall"]), style="bold")
-    out.caption = f"median perception time {data['median_ms']} ms per RGB-D pair"
+    steps = ", ".join(f"{k} {v}" for k, v in data["median_step_ms"].items() if k != "total")
+    out.caption = (f"median perception time {data['median_ms']} ms per RGB-D pair "
+                   f"(medians per step, ms: {steps})")
     return out

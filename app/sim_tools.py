@@ -9,6 +9,7 @@ as ``NNNN_rgb.png`` (RGB), ``NNNN_depth.png`` (uint16 millimetres, 0 = missing),
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from adapters.sim.camera import look_at
-from adapters.sim.cell import TOP_CAMERA_HEIGHT_M, SimCell
+from adapters.sim.cell import SimCell
 from adapters.sim.ground_truth import project
 from app.bootstrap import sim_cell
 from app.hanging_files import POSES_FILE
@@ -121,12 +122,13 @@ def dataset(settings: Settings, scenario: Scenario, count: int, seed: int, out: 
 # -- samples ------------------------------------------------------------------------------
 
 def top_sample(cell: SimCell, stem: Path, seed: int, scenario: Scenario,
-               extra: dict[str, Any] | None = None) -> Path:
-    """The top view of the scene laid out, its mask and ground truth (``extra`` added to
-    the JSON, which is written last)."""
-    frame, mask = cell.truth.capture_with_mask("top")
+               extra: dict[str, Any] | None = None, camera: str = "top") -> Path:
+    """The view from above of the scene laid out (the top camera's, or a wrist camera's
+    looking down), its mask and ground truth (``extra`` added to the JSON, which is written
+    last)."""
+    frame, mask = cell.truth.capture_with_mask(camera)
     _write_frame(stem, frame, mask)
-    meta = _frame_meta(frame, stem, "top")
+    meta = _frame_meta(frame, stem, camera)
     meta.update(scenario=scenario.value, seed=seed, category=cell.truth.category().value,
                 landmarks=_landmarks_px(cell, frame))
     if scenario is Scenario.FOLDED:
@@ -240,9 +242,11 @@ def _frame_meta(frame: RgbdFrame, stem: Path, camera: str) -> dict[str, Any]:
     mask = stem.with_name(f"{stem.name}_mask.png")
     if mask.exists():
         meta["mask"] = mask.name
-    if camera == "top":
-        # The table plane is fronto-parallel to the top camera: one scale for the image.
-        meta["mm_per_px"] = TOP_CAMERA_HEIGHT_M / k.fx * 1000.0
+    pose = np.asarray(frame.camera_to_world, dtype=np.float64)
+    if float(pose[2, 2]) < -math.cos(math.radians(1.0)):
+        # Looking straight down (the top camera; a wrist camera's look): the table plane is
+        # fronto-parallel to it, one scale for the image.
+        meta["mm_per_px"] = float(pose[2, 3]) / k.fx * 1000.0
     return meta
 
 

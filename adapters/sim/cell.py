@@ -11,7 +11,9 @@ from pathlib import Path
 from types import TracebackType
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
+from scipy.spatial.transform import Rotation
 
 from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.arm_group import SimArmGroup
@@ -39,6 +41,7 @@ from adapters.sim.world import (
 from domain.cell import Cell
 from domain.errors import InvalidInput
 from domain.frames import RgbdFrame, Transform
+from domain.geometry import Pose
 from domain.jobs import Scenario
 from domain.ports import Camera
 
@@ -72,9 +75,33 @@ hang in the hand's frame from view to view (0.5 rad/s did no better)."""
 # table's top), so that no part of a garment is fused from some views only.
 HANGING_CAMERA_DISTANCE_M = 2.2
 HANGING_CAMERA_HEIGHT_M = 0.23
-# The wrist cameras sit on the hand, 8 cm behind the fingertips' plane and 6 cm off the
-# tool axis, looking along it (as CloPeMa's Xtions were fixed to the grippers, thesis §4.1).
-WRIST_OFFSET = np.array([[1, 0, 0, 0.06], [0, 1, 0, 0.0], [0, 0, 1, -0.02], [0, 0, 0, 1.0]])
+WRIST_CAMERA_TILT_RAD = math.radians(25.0)
+"""The wrist camera's axis leans this far from the tool's, away from the fingers: looking
+along the tool, a quarter of its image was the fingers (they reach 37° off its axis, and its
+half-view is 29° by 23°); leaning, it looks past them, and straight down at the table when
+the tool leans as far the other way (:meth:`SimCell.look_down`)."""
+
+
+def _wrist_offset(tilt_rad: float) -> npt.NDArray[np.float64]:
+    """The wrist camera in the hand's frame: 8 cm behind the fingertips' plane and 6 cm off
+    the tool axis (as CloPeMa's Xtions were fixed to the grippers, thesis §4.1), turned a
+    quarter about its axis so that its image's short side lies towards the fingers, and
+    leant away from them by ``tilt_rad``."""
+    c, s = math.cos(tilt_rad), math.sin(tilt_rad)
+    lean = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    out = np.eye(4)
+    out[:3, :3] = lean @ quarter
+    out[:3, 3] = (0.06, 0.0, -0.02)
+    return out
+
+
+WRIST_OFFSET = _wrist_offset(WRIST_CAMERA_TILT_RAD)
+LOOK_HEIGHT_M = 0.8
+"""How high above the table a wrist camera looks down from (:meth:`SimCell.look_down`): the
+structured-light depth's step is 1.8 mm there against 6.5 mm from the top camera's 1.5 m
+(it grows with the square of the distance), finer than a folded layer's 2.5-4 mm (thesis
+§5.2 takes the depth from the wrist's sensor); the view is 0.90 x 0.67 m."""
 
 
 class SimCell:
@@ -233,6 +260,35 @@ class SimCell:
 
         return pose
 
+    def look_down(self, arm: str, xy: tuple[float, float], height_m: float = LOOK_HEIGHT_M
+                  ) -> str:
+        """Move ``arm`` so that its wrist camera looks straight down at the table point ``xy``
+        (world m) from ``height_m``, its image's x along the world's x; returns the camera's
+        name. Planned and executed like any motion; raises ``PlanningFailed`` when the arm
+        cannot get there, ``InvalidInput`` when it does not arrive."""
+        body, cid = self.world.arms[arm], self.world.cid
+
+        def link(index: int) -> npt.NDArray[np.float64]:
+            state = p.getLinkState(body, index, computeForwardKinematics=True,
+                                   physicsClientId=cid)
+            out = np.eye(4)
+            out[:3, :3] = np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            out[:3, 3] = state[4]
+            return out
+
+        hand_to_tcp = np.linalg.inv(link(PANDA_HAND_LINK)) @ link(PANDA_TCP_LINK)
+        camera = np.eye(4)
+        camera[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical axis down, image x along x
+        camera[:3, 3] = (xy[0], xy[1], height_m)
+        tcp = camera @ np.linalg.inv(WRIST_OFFSET) @ hand_to_tcp
+        x, y, z, w = (float(v) for v in Rotation.from_matrix(tcp[:3, :3]).as_quat())
+        trajectory = self.planner.plan(arm, Pose((float(tcp[0, 3]), float(tcp[1, 3]),
+                                                  float(tcp[2, 3])), (x, y, z, w)))
+        done = self.arms[arm].execute(trajectory)
+        if not done.completed:
+            raise InvalidInput(f"the {arm} arm did not reach its look at {xy}: {done.message}")
+        return f"{arm}-wrist"
+
     def wrist_views(self, arm: str, step_deg: float, limit_deg: float = 165.0
                     ) -> list[tuple[float, RgbdFrame, Transform]]:
         """Turn ``arm``'s last joint from -``limit_deg`` to ``limit_deg`` in ``step_deg``
@@ -293,3 +349,4 @@ def _mesh_digest(garment: SimGarment) -> str:
     """A short digest of a garment's mesh triangles (which vertices make which triangle)."""
     triangles = np.ascontiguousarray(garment.mesh.triangles, dtype=np.int64)
     return hashlib.sha1(triangles.tobytes(), usedforsecurity=False).hexdigest()[:16]
+

@@ -404,21 +404,48 @@ def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
     return img.astype(bool)
 
 
+CREASE_REACH_M = 0.05
+"""How far from the crease's edges the cloth is searched for the garment's outer boundary
+along the fold: more than the roll the simulated crease makes (about one 3.5 cm mesh edge at
+the default 500 vertices), less than a folded layer's width."""
+
+
 def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: Indices,
                  axis_dir: npt.NDArray[np.float64]
                  ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The two ends (3,) world metres of a fold's crease as the cloth lies now: the outermost,
-    along ``axis_dir``, of the midpoints of the mesh edges that join the folded part
-    ``moving`` to the rest. Measured after the fold, since the cloth slides a little while it
-    folds, these lie on the garment (the planned axis's ends can fall a few pixels off it)."""
+    """The two ends (3,) world metres of a fold's axis as the cloth lies now, on the garment's
+    outer boundary along the crease (thesis §5.7 annotates the axis with "its right side
+    aligned with the outer side of the garment boundary"): the outermost, along
+    ``axis_dir``, of the midpoints of the mesh edges that join the folded part ``moving`` to
+    the rest, moved out to the furthest cloth within :data:`CREASE_REACH_M` of their line.
+    The simulated crease rolls up over about a mesh edge beyond those midpoints (see the
+    module's notes); the boundary seen from above is the roll's outer side. Measured after the
+    fold, since the cloth slides a little while it folds, these lie on the garment (the
+    planned axis's ends can fall a few pixels off it)."""
     edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     inside = np.isin(edges, moving)
     crossing = edges[inside[:, 0] != inside[:, 1]]
     if len(crossing) == 0:
         raise InvalidInput("the fold axis does not cross the garment")
     mid = 0.5 * (vertices[crossing[:, 0]] + vertices[crossing[:, 1]])
-    along = mid[:, :2] @ horizontal_unit(axis_dir)[:2]
-    return mid[int(np.argmin(along))], mid[int(np.argmax(along))]
+    d = horizontal_unit(axis_dir)[:2]
+    along = mid[:, :2] @ d
+    a, b = mid[int(np.argmin(along))], mid[int(np.argmax(along))]
+    normal = np.array([-d[1], d[0]])
+    if float((vertices[:, :2].mean(axis=0) - a[:2]) @ normal) > 0:
+        normal = -normal  # outwards, away from the garment's body
+    rel = vertices[:, :2] - a[:2]
+    offset = rel @ normal
+    t = rel @ d
+    length = float((b - a)[:2] @ d)
+    near = (np.abs(offset) <= CREASE_REACH_M) & (t >= 0.0) & (t <= length)
+    # The outermost cloth in each tenth of the crease, and their median: a straight
+    # boundary's offset, not a sleeve's or a leg's that reaches out beside the crease.
+    bins = np.minimum((t[near] / max(length, 1e-9) * 10).astype(np.int64), 9)
+    tops = [float(offset[near][bins == k].max()) for k in range(10) if (bins == k).any()]
+    shift = max(float(np.median(tops)), 0.0) if tops else 0.0
+    out = np.append(shift * normal, 0.0)
+    return a + out, b + out
 
 
 def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],

@@ -120,6 +120,10 @@ class SimWorkspace(Workspace):
         self.grasped = None
         self.hung_by_lowest = False
         self.layout = None
+        self.home_arms()
+
+    def home_arms(self) -> None:
+        """Put both arms home with open grippers (scene set-up: placed, not moved)."""
         for name in self.world.arms:
             self.world.place_arm(name, PANDA_HOME, FINGER_OPEN_M)
 

@@ -135,3 +135,11 @@ def test_eval_folded_scores_a_dataset_against_its_true_layers_and_axis(tmp_path,
                                 str(folded["model"])])
     assert table.exit_code == 0
     assert "Table 5.1" in table.output
+
+
+def test_eval_folded_names_a_sample_that_is_not_one(tmp_path, folded):
+    (tmp_path / "0000.json").write_text(json.dumps({"scenario": "folded", "category": "towel"}))
+    result = runner.invoke(cli, ["eval", "folded", "--dataset", str(tmp_path), "--background",
+                                 str(folded["model"]), "--json"])
+    assert result.exit_code == 1
+    assert "0000.json is not a folded sample" in result.output

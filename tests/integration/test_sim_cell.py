@@ -195,3 +195,20 @@ def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands
     # frame it hangs within a few centimetres of where it did.
     assert abs(float(np.mean(turns)) - hand_turn) < 15.0
     assert float(np.median(moved)) < 0.04
+
+
+def test_a_wrist_camera_looks_straight_down_at_the_garment_past_its_fingers(sim):
+    sim.workspace.prepare(Scenario.FOLDED, ["shorts"], 2017)
+    centre = sim.workspace.garments[0].vertices(sim.world)[:, :2].mean(axis=0)
+    camera = sim.look_down("right", (float(centre[0]), float(centre[1])))
+    assert camera == "right-wrist"
+    frame, seg = sim.cameras[camera].capture_with_segmentation()
+    pose = frame.camera_to_world
+    assert pose[2, 2] == pytest.approx(-1.0, abs=1e-3)  # the optical axis points down
+    assert pose[2, 3] == pytest.approx(0.8, abs=0.01)
+    assert pose[:2, 3] == pytest.approx(centre, abs=0.01)
+    assert not np.isin(seg.body, list(sim.world.arms.values())).any()  # no gripper in view
+    garment = np.isin(seg.body, sim.world.cloths)
+    assert garment.mean() > 0.1
+    depth = frame.depth[garment]
+    assert np.nanmedian(depth) == pytest.approx(0.8, abs=0.02)

@@ -143,7 +143,26 @@ def test_a_folded_data_set_of_items_lays_each_item_out_and_keeps_what_it_made(tm
     assert [m["category"] for m in metas] == ["towel", "shorts"]
     assert all(m["folds"] for m in metas)
     manifest = json.loads((tmp_path / "dataset.json").read_text())
-    assert manifest["made_by"].endswith("--items 2 --per-item 1 --seed 2017")
+    assert manifest["made_by"].endswith("--items 2 --per-item 1 --seed 2017 --view top")
     again = runner.invoke(cli, args)  # an interrupted run goes on: nothing left to make
     assert again.exit_code == 0, again.output
     assert "0 samples made now; 2 of 2" in again.output
+    assert metas[0]["camera"] == "top"
+    assert metas[0]["mm_per_px"] == pytest.approx(1500 / metas[0]["intrinsics"]["fx"], rel=1e-3)
+
+
+def test_a_folded_data_set_can_be_seen_from_a_wrist_camera_looking_down(tmp_path):
+    from typer.testing import CliRunner
+
+    from app.cli import cli
+
+    result = CliRunner().invoke(cli, ["sim", "dataset", "--scenario", "folded", "--items", "1",
+                                      "--per-item", "1", "--seed", "2017", "--view", "wrist",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "0000.json").read_text())
+    assert meta["camera"] in ("right-wrist", "left-wrist")
+    assert meta["mm_per_px"] == pytest.approx(800 / meta["intrinsics"]["fx"], rel=0.02)
+    depth = cv2.imread(str(tmp_path / meta["depth"]), cv2.IMREAD_UNCHANGED)
+    assert 780 < np.median(depth[depth > 0]) < 820  # the table, 0.8 m below, in mm
+    assert json.loads((tmp_path / "dataset.json").read_text())["view"] == "wrist"
