@@ -29,6 +29,8 @@ from domain.perception.layer_heights import LayerHeights, estimate_layer_heights
 from domain.perception.layer_labels import Labelling, edge_strength, label_layers, to_gray
 from domain.perception.segmentation import segment
 
+BOX_MARGIN_PX = 4
+"""Pixels around P_d kept for the bilateral filter's and Sobel's windows."""
 DEFAULT_FX = 570.3
 """The top camera's focal length in pixels (the simulated cell's Kinect-like sensor at
 640x480), which sizes the 2 cm disc when no other is given."""
@@ -65,6 +67,7 @@ class FoldedLayers:
     heights: LayerHeights
     preprocessed: Preprocessed
     choice: AxisChoice | None
+    """The axis's candidates, in the garment's box (:data:`BOX_MARGIN_PX` around P_d)."""
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -99,20 +102,38 @@ def perceive_folded(rgb: Image, depth_mm: DepthMm, background: BackgroundModel |
     inner = pre.heights[pre.eroded]
     layers = estimate_layer_heights(inner[np.isfinite(inner)])
     lap("heights")
-    labelling: Labelling = label_layers(pre.heights, edge_strength(to_gray(rgb)), layers,
-                                        pre.eroded, garment)
+    # The labelling and the axis work on the garment's box (P_d's, and a margin for the
+    # filters): a towel covers a third of the frame, and every per-pixel step is cheaper.
+    rows, cols = np.nonzero(pre.dilated)
+    r0, c0 = max(int(rows.min()) - BOX_MARGIN_PX, 0), max(int(cols.min()) - BOX_MARGIN_PX, 0)
+    r1 = min(int(rows.max()) + BOX_MARGIN_PX + 1, garment.shape[0])
+    c1 = min(int(cols.max()) + BOX_MARGIN_PX + 1, garment.shape[1])
+    box = (slice(r0, r1), slice(c0, c1))
+    shift = np.array([c0, r0], dtype=np.float64)
+    labelling: Labelling = label_layers(pre.heights[box], edge_strength(to_gray(rgb[box])),
+                                        layers, pre.eroded[box], garment[box])
     lap("layers")
     components = top_components(labelling.top)
     tolerance = SPLIT_TOLERANCE_M / DISC_RADIUS_M * pre.radius_px
-    top_layers = [TopLayer(c, outer_contour(c)[split_polyline(outer_contour(c), tolerance)])
+    top_layers = [TopLayer(_whole(c, box, garment.shape),
+                           outer_contour(c)[split_polyline(outer_contour(c), tolerance)] + shift)
                   for c in components]
     chosen: int | None = None
     choice: AxisChoice | None = None
     if components:
         chosen = least_energy_component(components, labelling.problem)
-        choice = choose_axis(components[chosen], garment, tolerance)
+        choice = choose_axis(components[chosen], garment[box], tolerance)
     lap("axis")
+    axis = None if choice is None or choice.axis is None else choice.axis + shift
+    top = _whole(labelling.top, box, garment.shape)
     timings["total"] = (time.perf_counter() - start) * 1e3
-    return FoldedLayers(mask=garment, top=labelling.top, top_layers=top_layers, chosen=chosen,
-                        axis=None if choice is None else choice.axis, heights=layers,
-                        preprocessed=pre, choice=choice, timings_ms=timings)
+    return FoldedLayers(mask=garment, top=top, top_layers=top_layers, chosen=chosen,
+                        axis=axis, heights=layers, preprocessed=pre, choice=choice,
+                        timings_ms=timings)
+
+
+def _whole(part: Mask, box: tuple[slice, slice], shape: tuple[int, ...]) -> Mask:
+    """A mask of the garment's box put back into the whole image."""
+    out = np.zeros(shape[:2], dtype=bool)
+    out[box] = part
+    return out
