@@ -368,10 +368,8 @@ def sim_dataset(
                 raise typer.Exit(1)
             sim = settings.sim.model_copy(update={"mesh_vertices": mesh_vertices})
             settings = settings.model_copy(update={"sim": sim})
-        if scenario == "folded":
-            _folded_items(settings, out, items, per_item, seed, garment or [], shard, view)
-            return
-        _hanging_items(settings, scenario, out, items, per_item, seed, garment or [], shard)
+        _items_dataset(settings, scenario, out, items, per_item, seed, garment or [], shard,
+                       view)
         return
     try:
         mixed = parse_mix(mix) if mix is not None else None
@@ -395,67 +393,54 @@ def sim_dataset(
     console.print(f"{len(written)} samples in {out}", highlight=False)
 
 
-def _folded_items(settings: Settings, out: Path, items: int, per_item: int, seed: int,
-                  garments: list[str], shard: str, view: str) -> None:
+def _items_dataset(settings: Settings, scenario: str, out: Path, items: int, per_item: int,
+                   seed: int, garments: list[str], shard: str, view: str) -> None:
+    """A data set of garment items: hanging sequences (issue 9) or folded layouts (issue 8)."""
     from rich.progress import Progress
 
-    from app.folded_dataset import FAILED_FILE, folded_dataset, folded_samples
-    from app.hanging_dataset import parse_shard
-    from domain.errors import FoldcellError
-    from domain.garments import GarmentCategory
-
-    try:
-        categories = [GarmentCategory(g) for g in garments] or list(GarmentCategory)
-        part = parse_shard(shard)
-        total = len(folded_samples(items, per_item, seed, categories))
-        with Progress(console=err_console, transient=False) as bar:
-            task = bar.add_task("folded samples", total=None)
-            written = folded_dataset(
-                settings, out, items=items, per_item=per_item, seed=seed,
-                categories=categories, shard=part, view=view,
-                progress=lambda done, todo: bar.update(task, completed=done, total=todo))
-    except ValueError as exc:
-        _error("invalid_input", str(exc))
-        raise typer.Exit(1) from None
-    except FoldcellError as exc:
-        _error(exc.code, exc.message)
-        raise typer.Exit(1) from None
-    done = len(list(out.glob("[0-9][0-9][0-9][0-9].json")))
-    failed = out / FAILED_FILE
-    given_up = len(failed.read_text().splitlines()) if failed.exists() else 0
-    console.print(f"{len(written)} samples made now; {done} of {total} in {out}"
-                  + (f" ({given_up} given up, see {failed})" if given_up else ""),
-                  highlight=False)
-
-
-def _hanging_items(settings: Settings, scenario: str, out: Path, items: int, per_item: int,
-                   seed: int, garments: list[str], shard: str) -> None:
-    from rich.progress import Progress
-
+    from app.folded_dataset import folded_dataset, folded_samples
     from app.hanging_dataset import hanging_dataset, parse_shard, sequences
+    from app.item_datasets import FAILED_FILE
     from domain.errors import FoldcellError, InvalidInput
     from domain.garments import GarmentCategory
 
     try:
-        if _scenario(scenario).value != "hanging":
-            raise InvalidInput("--items makes a hanging data set: --scenario hanging")
+        kind = _scenario(scenario).value
+        if kind not in ("hanging", "folded"):
+            raise InvalidInput("--items makes a hanging or a folded data set")
+        if kind == "hanging" and view != "top":
+            raise InvalidInput("--view goes with a folded data set")
         categories = [GarmentCategory(g) for g in garments] or list(GarmentCategory)
         part = parse_shard(shard)
-        total = len(sequences(categories, items, per_item, seed))
+        folded = kind == "folded"
+        total = len(folded_samples(items, per_item, seed, categories) if folded
+                    else sequences(categories, items, per_item, seed))
+        what = "samples" if folded else "sequences"
         with Progress(console=err_console, transient=False) as bar:
-            task = bar.add_task("sequences", total=None)
-            written = hanging_dataset(
-                settings, out, items=items, per_item=per_item, seed=seed,
-                categories=categories, shard=part,
-                progress=lambda done, todo: bar.update(task, completed=done, total=todo))
+            task = bar.add_task(f"{kind} {what}", total=None)
+
+            def progress(done: int, todo: int) -> None:
+                bar.update(task, completed=done, total=todo)
+
+            if folded:
+                written = folded_dataset(settings, out, items=items, per_item=per_item,
+                                         seed=seed, categories=categories, shard=part,
+                                         view=view, progress=progress)
+            else:
+                written = hanging_dataset(settings, out, items=items, per_item=per_item,
+                                          seed=seed, categories=categories, shard=part,
+                                          progress=progress)
     except ValueError as exc:
         _error("invalid_input", str(exc))
         raise typer.Exit(1) from None
     except FoldcellError as exc:
         _error(exc.code, exc.message)
         raise typer.Exit(1) from None
-    done = len(list(out.glob("*-*-*-*.json")))
-    console.print(f"{len(written)} sequences made now; {done} of {total} in {out}",
+    done = len(list(out.glob("[0-9][0-9][0-9][0-9].json" if folded else "*-*-*-*.json")))
+    failed = out / FAILED_FILE
+    given_up = len(failed.read_text().splitlines()) if failed.exists() else 0
+    console.print(f"{len(written)} {what} made now; {done} of {total} in {out}"
+                  + (f" ({given_up} given up, see {failed})" if given_up else ""),
                   highlight=False)
 
 

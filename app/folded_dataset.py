@@ -27,6 +27,7 @@ from pathlib import Path
 
 from adapters.sim.cell import SimCell
 from app.bootstrap import sim_cell
+from app.item_datasets import failed_names, item_id, record_failure
 from app.settings import Settings
 from app.sim_tools import Progress, top_sample
 from domain.errors import InvalidInput, PlanningFailed
@@ -36,7 +37,6 @@ from domain.jobs import Scenario
 VIEWS = ("top", "wrist")
 RETRIES = 3
 RETRY_STRIDE = 100_000
-FAILED_FILE = "failed.jsonl"
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class FoldedSample:
 
     @property
     def item_id(self) -> str:
-        return f"{self.category.value}-{self.item}"
+        return item_id(self.category, self.item)
 
     @property
     def name(self) -> str:
@@ -88,7 +88,7 @@ def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, 
     planned = folded_samples(items, per_item, seed, categories)
     out.mkdir(parents=True, exist_ok=True)
     _write_manifest(out, categories, items, per_item, seed, view)
-    failed = _failed(out)
+    failed = failed_names(out)
     todo = [s for s in planned if s.number % shard[1] == shard[0]
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
     written: list[Path] = []
@@ -110,9 +110,8 @@ def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, 
                                           camera=camera))
                 break
             else:
-                with (out / FAILED_FILE).open("a") as log:
-                    log.write(json.dumps({"name": sample.name, "item": sample.item_id,
-                                          "reasons": reasons}) + "\n")
+                record_failure(out, {"name": sample.name, "item": sample.item_id,
+                                     "reasons": reasons})
             if progress is not None:
                 progress(done, len(todo))
     return written
@@ -138,11 +137,8 @@ def _write_manifest(out: Path, categories: Sequence[GarmentCategory], items: int
     meta = {"made_by": "foldcell sim dataset " + " ".join(args), "scenario": "folded",
             "items": items, "per_item": per_item, "seed": seed, "view": view,
             "categories": [c.value for c in categories]}
-    (out / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
+    path = out / "dataset.json"
+    if path.exists() and json.loads(path.read_text()) != meta:
+        raise InvalidInput(f"{out} holds another data set ({path}): choose another --out")
+    path.write_text(json.dumps(meta, indent=1) + "\n")
 
-
-def _failed(out: Path) -> set[str]:
-    path = out / FAILED_FILE
-    if not path.exists():
-        return set()
-    return {json.loads(line)["name"] for line in path.read_text().splitlines() if line.strip()}

@@ -35,6 +35,7 @@ import numpy as np
 
 from adapters.sim.cell import SimCell
 from app.bootstrap import sim_cell
+from app.item_datasets import failed_names, item_id, record_failure
 from app.settings import Settings
 from app.sim_tools import WRIST_STEP_DEG, Progress, hanging_sample
 from domain.errors import DeviceUnavailable, InvalidInput
@@ -42,7 +43,6 @@ from domain.garments import GarmentCategory
 
 GRASPS = ("random", "lowest")
 """Kampouris et al. (2016): random points; Doumanoglou et al. (2014): the lowest point."""
-FAILED_FILE = "failed.jsonl"
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class HangingSequence:
 
     @property
     def item_id(self) -> str:
-        return f"{self.category.value}-{self.item}"
+        return item_id(self.category, self.item)
 
     @property
     def name(self) -> str:
@@ -119,7 +119,7 @@ def hanging_dataset(settings: Settings, out: Path, *, items: int, per_item: int,
     planned = sequences(categories, items, per_item, seed)
     out.mkdir(parents=True, exist_ok=True)
     _write_manifest(out, categories, items, per_item, seed, settings.sim.mesh_vertices)
-    failed = _failed(out)
+    failed = failed_names(out)
     todo = [s for s in planned if in_shard(s, shard)
             and not (out / f"{s.name}.json").exists() and s.name not in failed]
     written: list[Path] = []
@@ -174,16 +174,8 @@ def make_sequence(settings: Settings, out: Path, seq: HangingSequence, wrist_ste
                                      "grasp": "lowest" if lowest else "random",
                                      "grasp_asked": seq.grasp})
     except InvalidInput as exc:  # it blew up each time it was lifted, or turned
-        with (out / FAILED_FILE).open("a") as log:
-            log.write(json.dumps({"name": seq.name, "reason": exc.message}) + "\n")
+        record_failure(out, {"name": seq.name, "reason": exc.message})
         return None
-
-
-def _failed(out: Path) -> set[str]:
-    path = out / FAILED_FILE
-    if not path.exists():
-        return set()
-    return {json.loads(line)["name"] for line in path.read_text().splitlines() if line.strip()}
 
 
 def _write_manifest(out: Path, categories: Sequence[GarmentCategory], items: int,

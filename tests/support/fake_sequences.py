@@ -7,7 +7,8 @@ import json
 import os
 from pathlib import Path
 
-from app.hanging_dataset import FAILED_FILE, HangingSequence
+from app.hanging_dataset import HangingSequence
+from app.item_datasets import FAILED_FILE
 from app.settings import Settings
 
 
