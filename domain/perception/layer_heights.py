@@ -90,10 +90,11 @@ def estimate_layer_heights(heights: Heights, *, max_iterations: int = MAX_ITERAT
     pi_t = float(np.mean(upper))
     pi_b = 1.0 - pi_t
     sigma = max(float(np.std(h, ddof=1)), MIN_SIGMA_MM)
-    # A depth sensor reports whole millimetres, so a garment's tens of thousands of heights
-    # take a few hundred values: each distinct value once, weighted by its count, is the
+    # A depth sensor reports whole millimetres, so a garment's tens of thousands of heights,
+    # taken to a hundredth of a millimetre (the table's fitted plane adds fractions), take a
+    # few thousand values at most: each distinct value once, weighted by its count, is the
     # same EM at a fraction of the cost.
-    h, counts = np.unique(h, return_counts=True)
+    h, counts = np.unique(np.round(h, 2), return_counts=True)
     w = counts / counts.sum()
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
