@@ -49,8 +49,9 @@ class LayerHeights:
 
 def two_means(h: Heights, iterations: int = 100
               ) -> tuple[float, float, npt.NDArray[np.bool_]]:
-    """k-means with k = 2 on 1-D heights (Lloyd's iterations from the extremes): the lower
-    and the upper centre and the upper cluster's membership.
+    """k-means with k = 2 on 1-D heights (Lloyd's iterations from the extremes), the EM's
+    initialisation of thesis §5.4: the lower and the upper centre and the upper cluster's
+    membership.
 
     In one dimension the two clusters are split by the centres' midpoint, so each iteration
     is one comparison per height (scikit-learn's KMeans, with its restarts, took 0.4 s on the
