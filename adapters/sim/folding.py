@@ -410,6 +410,10 @@ along the fold: more than the roll the simulated crease makes (about one 3.5 cm 
 the default 500 vertices), less than a folded layer's width."""
 
 
+CREASE_END_BAND_M = 0.01
+"""Cloth this near the axis's line counts as on it, for where the axis ends."""
+
+
 def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: Indices,
                  axis_dir: npt.NDArray[np.float64]
                  ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
@@ -442,10 +446,15 @@ def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: 
     # The outermost cloth in each tenth of the crease, and their median: a straight
     # boundary's offset, not a sleeve's or a leg's that reaches out beside the crease.
     bins = np.minimum((t[near] / max(length, 1e-9) * 10).astype(np.int64), 9)
-    tops = [float(offset[near][bins == k].max()) for k in range(10) if (bins == k).any()]
-    shift = max(float(np.median(tops)), 0.0) if tops else 0.0
-    out = np.append(shift * normal, 0.0)
-    return a + out, b + out
+    tops = {k: float(offset[near][bins == k].max()) for k in range(10) if (bins == k).any()}
+    shift = max(float(np.median(list(tops.values()))), 0.0) if tops else 0.0
+    # The ends are the cloth's own vertices within a centimetre of the moved line that lie
+    # furthest along it either way: points of the garment, where a point of the line
+    # itself could fall beside a corner cut off at the crease's end.
+    on_line = np.flatnonzero(near & (np.abs(offset - shift) <= CREASE_END_BAND_M))
+    if on_line.size == 0:
+        return a, b
+    return vertices[on_line[np.argmin(t[on_line])]], vertices[on_line[np.argmax(t[on_line])]]
 
 
 def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],

@@ -198,7 +198,7 @@ def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands
 
 
 def test_a_wrist_camera_looks_straight_down_at_the_garment_past_its_fingers(sim):
-    sim.workspace.prepare(Scenario.FOLDED, ["shorts"], 2017)
+    sim.workspace.prepare(Scenario.SPREAD, ["shorts"], 2017)
     centre = sim.workspace.garments[0].vertices(sim.world)[:, :2].mean(axis=0)
     camera = sim.look_down("right", (float(centre[0]), float(centre[1])))
     assert camera == "right-wrist"

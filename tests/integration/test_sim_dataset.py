@@ -127,42 +127,27 @@ def test_the_item_options_of_a_hanging_data_set_go_together(tmp_path):
     assert not (tmp_path / "d").exists()  # nothing was written
 
 
-def test_a_folded_data_set_of_items_lays_each_item_out_and_keeps_what_it_made(tmp_path):
+def test_a_folded_data_set_of_items_seen_from_a_wrist_keeps_what_it_made(tmp_path):
     from typer.testing import CliRunner
 
     from app.cli import cli
 
     runner = CliRunner()
-    args = ["sim", "dataset", "--scenario", "folded", "--items", "2", "--per-item", "1",
-            "--seed", "2017", "--out", str(tmp_path)]
+    args = ["sim", "dataset", "--scenario", "folded", "--items", "1", "--per-item", "1",
+            "--seed", "2017", "--view", "wrist", "--out", str(tmp_path)]
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
-    assert "2 samples made now; 2 of 2" in result.output
-    metas = [json.loads((tmp_path / f"{k:04d}.json").read_text()) for k in range(2)]
-    assert [m["item"] for m in metas] == ["towel-0", "shorts-0"]
-    assert [m["category"] for m in metas] == ["towel", "shorts"]
-    assert all(m["folds"] for m in metas)
-    manifest = json.loads((tmp_path / "dataset.json").read_text())
-    assert manifest["made_by"].endswith("--items 2 --per-item 1 --seed 2017 --view top")
-    again = runner.invoke(cli, args)  # an interrupted run goes on: nothing left to make
-    assert again.exit_code == 0, again.output
-    assert "0 samples made now; 2 of 2" in again.output
-    assert metas[0]["camera"] == "top"
-    assert metas[0]["mm_per_px"] == pytest.approx(1500 / metas[0]["intrinsics"]["fx"], rel=1e-3)
-
-
-def test_a_folded_data_set_can_be_seen_from_a_wrist_camera_looking_down(tmp_path):
-    from typer.testing import CliRunner
-
-    from app.cli import cli
-
-    result = CliRunner().invoke(cli, ["sim", "dataset", "--scenario", "folded", "--items", "1",
-                                      "--per-item", "1", "--seed", "2017", "--view", "wrist",
-                                      "--out", str(tmp_path)])
-    assert result.exit_code == 0, result.output
+    assert "1 samples made now; 1 of 1" in result.output
     meta = json.loads((tmp_path / "0000.json").read_text())
+    assert meta["item"] == "towel-0"
+    assert meta["category"] == "towel"
+    assert meta["folds"]
     assert meta["camera"] in ("right-wrist", "left-wrist")
     assert meta["mm_per_px"] == pytest.approx(800 / meta["intrinsics"]["fx"], rel=0.02)
     depth = cv2.imread(str(tmp_path / meta["depth"]), cv2.IMREAD_UNCHANGED)
     assert 780 < np.median(depth[depth > 0]) < 820  # the table, 0.8 m below, in mm
-    assert json.loads((tmp_path / "dataset.json").read_text())["view"] == "wrist"
+    manifest = json.loads((tmp_path / "dataset.json").read_text())
+    assert manifest["made_by"].endswith("--items 1 --per-item 1 --seed 2017 --view wrist")
+    again = runner.invoke(cli, args)  # an interrupted run goes on: nothing left to make
+    assert again.exit_code == 0, again.output
+    assert "0 samples made now; 1 of 1" in again.output

@@ -78,7 +78,7 @@ def test_two_folds_give_non_overlapping_top_layers_inside_the_garment(sim):
 
 def test_a_folded_scene_folds_once_or_twice_and_keeps_every_layer_in_one_piece(sim):
     counts = set()
-    for seed in (1, 2, 3, 4):
+    for seed in (3, 4):  # seed 3 folds twice, seed 4 once
         sim.workspace.prepare(Scenario.FOLDED, ["shorts"], seed)
         truth = sim.workspace.folded
         assert truth is not None

@@ -14,7 +14,7 @@ from domain.garments import GarmentCategory
 from domain.jobs import Job, Scenario, Stage
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
-from domain.planning.fold_motion import ORIENTATIONS, TILTS_RAD
+from domain.planning.fold_motion import CREASE_ALLOWANCE_M, ORIENTATIONS, TILTS_RAD
 from state_machine.context import StageContext, StageSettings
 from state_machine.stages.fold import PAIRED_ORIENTATIONS, FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
@@ -81,8 +81,12 @@ def test_a_towel_is_folded_twice_and_each_fold_is_committed_and_shown(perception
     # A view per fold with its axis, and the final one: PNG images.
     assert len(run.artifacts.files) == 3
     assert all(data[:8] == b"\x89PNG\r\n\x1a\n" for data in run.artifacts.files.values())
-    # The silhouette is a quarter of the towel.
-    assert run.world.silhouette.sum() == pytest.approx(0.25 * 500 * 300, rel=0.1)
+    # The silhouette is a quarter of the towel (250 x 150 mm at this world's 1 px a mm), and
+    # a strip more: the second fold, over the first's layers, lands CREASE_ALLOWANCE_M short
+    # of its mirror image, for the crease a real cloth forms there; this world has no crease
+    # to take the cloth up, so its axis lies that much nearer the grasp.
+    area = run.world.silhouette.sum()
+    assert 0.98 * 250 * 150 <= area <= 250 * (150 + 1000 * CREASE_ALLOWANCE_M)
 
 
 def test_a_restart_after_a_fold_carries_on_without_making_it_again(perception) -> None:
