@@ -103,9 +103,11 @@ def _axis_errors(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64],
     return angle, abs(float((mid - found[0]) @ n)) * mm_per_px
 
 
-def score_sample(path: Path, background: BackgroundModel) -> FoldedScore:
-    """Perceive one sample and score it against its ground truth."""
-    meta = read_json(path)
+def score_sample(path: Path, background: BackgroundModel, meta: dict[str, Any] | None = None
+                 ) -> FoldedScore:
+    """Perceive one sample and score it against its ground truth (``meta``: its JSON, when
+    already read)."""
+    meta = read_json(path) if meta is None else meta
     stem = path.with_suffix("")
     rgb = read_rgb(Path(f"{stem}_rgb.png"))
     depth = read_depth(Path(f"{stem}_depth.png"))
@@ -155,17 +157,17 @@ def evaluate_folded(folder: Path, background: BackgroundModel, *, limit: int | N
     """Score every folded sample in ``folder`` (name order; the first ``limit``)."""
     if not Path(folder).is_dir():
         raise UnreadableFile(f"no dataset folder {folder}")
-    paths = [p for p in sorted(Path(folder).glob("[0-9]*.json"))
-             if isinstance(meta := read_json(p), dict) and meta.get("scenario") == "folded"]
-    if not paths:
+    samples = [(p, meta) for p in sorted(Path(folder).glob("[0-9]*.json"))
+               if isinstance(meta := read_json(p), dict) and meta.get("scenario") == "folded"]
+    if not samples:
         raise InvalidInput(f"{folder} holds no folded samples (foldcell sim dataset "
                            "--scenario folded)")
-    paths = paths[:limit] if limit is not None else paths
+    samples = samples[:limit] if limit is not None else samples
     scores = []
-    for i, path in enumerate(paths):
-        scores.append(score_sample(path, background))
+    for i, (path, meta) in enumerate(samples):
+        scores.append(score_sample(path, background, meta))
         if progress is not None:
-            progress(i + 1, len(paths))
+            progress(i + 1, len(samples))
     return scores
 
 

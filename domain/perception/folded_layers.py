@@ -115,9 +115,10 @@ def perceive_folded(rgb: Image, depth_mm: DepthMm, background: BackgroundModel |
     lap("layers")
     components = top_components(labelling.top)
     tolerance = SPLIT_TOLERANCE_M / DISC_RADIUS_M * pre.radius_px
+    contours = [outer_contour(c) for c in components]
     top_layers = [TopLayer(_whole(c, box, garment.shape),
-                           outer_contour(c)[split_polyline(outer_contour(c), tolerance)] + shift)
-                  for c in components]
+                           contour[split_polyline(contour, tolerance)] + shift)
+                  for c, contour in zip(components, contours, strict=True)]
     chosen: int | None = None
     choice: AxisChoice | None = None
     if components:
