@@ -4,9 +4,11 @@ items, each laid out folded in several configurations.
     foldcell sim dataset --scenario folded --items 13 --per-item 15 --seed 2017 --out DIR
 
 ``--view wrist`` looks with the right arm's wrist camera straight down at the garment from
-``LOOK_HEIGHT_M`` (0.8 m: thesis §5.2 takes its RGB-D pair from the wrist's sensor), the
-left arm's where the right cannot get there; ``--view top`` (the default) uses the top
-camera, 1.5 m up, whose depth steps by 6.5 mm, more than a folded layer's thickness.
+0.8 m (thesis §5.2 takes its RGB-D pair from the wrist's sensor), or higher for a garment too
+large for that view (``domain.planning.look_down``); with the left arm's where the right
+cannot get there, and with the top camera where neither can. ``--view top`` (the default)
+uses the top camera, 1.5 m up, whose depth steps by 6.5 mm, more than a folded layer's
+thickness.
 
 Item k is the (k // 5)-th item (``SimWorkspace.item_shape``: size, proportions, material) of
 the k-th category in turn (towel, shorts, pants, T-shirt, shirt, towel, ...), as the thesis
@@ -25,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from adapters.sim.camera import XTION_640, XTION_HEIGHT, XTION_WIDTH
 from adapters.sim.cell import SimCell
 from app.bootstrap import sim_cell
 from app.item_datasets import failed_names, item_id, record_failure
@@ -33,6 +36,7 @@ from app.sim_tools import Progress, top_sample
 from domain.errors import InvalidInput, PlanningFailed
 from domain.garments import GarmentCategory
 from domain.jobs import Scenario
+from domain.planning.look_down import look_at_garment
 
 VIEWS = ("top", "wrist")
 RETRIES = 3
@@ -118,14 +122,19 @@ def folded_dataset(settings: Settings, out: Path, *, items: int, per_item: int, 
 
 
 def _look(cell: SimCell) -> str:
-    """Look down at the garment's middle with a wrist camera; returns the camera's name."""
-    centre = cell.workspace.garments[0].vertices(cell.world)[:, :2].mean(axis=0)
-    xy = (float(centre[0]), float(centre[1]))
-    try:
-        return cell.look_down("right", xy)
-    except (InvalidInput, PlanningFailed):
-        cell.workspace.home_arms()
-        return cell.look_down("left", xy)
+    """Look down at the garment with a wrist camera (``look_at_garment``: over the middle of
+    its box, from high enough to see all of it), else take the top camera; returns the
+    camera's name."""
+    xy = cell.workspace.garments[0].vertices(cell.world)[:, :2]
+    view = look_at_garment(xy, XTION_640, (XTION_WIDTH, XTION_HEIGHT))
+    for arm in ("right", "left"):
+        try:
+            return cell.look_down(arm, view)
+        except (InvalidInput, PlanningFailed):
+            cell.workspace.home_arms()
+    # Neither wrist gets high enough over a garment this large (a beach towel, a shirt with
+    # its sleeves spread): the top camera sees it, with its coarser depth.
+    return "top"
 
 
 def _write_manifest(out: Path, categories: Sequence[GarmentCategory], items: int,

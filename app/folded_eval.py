@@ -24,9 +24,9 @@ from rich.table import Table
 from app.perception_files import read_json, read_mask, read_rgb
 from domain.errors import InvalidInput, PerceptionFailed, UnreadableFile
 from domain.perception.background import BackgroundModel
-from domain.perception.contour import Mask
 from domain.perception.folded_layers import DEFAULT_FX, FoldedLayers, perceive_folded
 from domain.perception.height_map import DepthMm, depth_from_png
+from domain.planning.unfold_plans import inner_boundary
 
 MIN_TOP_IOU = 0.7
 MAX_AXIS_DEG = 10.0
@@ -82,15 +82,6 @@ class FoldedScore:
         return self.timings_ms.get("total", 0.0)
 
 
-def _inner_boundary(top: Mask, garment: Mask) -> Mask:
-    """The pixels of ``top`` next to the garment's other pixels: the boundary between the
-    layers, not the garment's outline."""
-    below = (garment & ~top).astype(np.uint8)
-    near = cv2.dilate(below, np.ones((3, 3), np.uint8)).astype(bool)
-    out: Mask = top & near
-    return out
-
-
 def _axis_errors(found: npt.NDArray[np.float64], truth: npt.NDArray[np.float64],
                  mm_per_px: float) -> tuple[float, float]:
     """The angle (°) between two axes and the distance (mm) of the true axis's middle from
@@ -139,8 +130,8 @@ def score_sample(path: Path, background: BackgroundModel, meta: dict[str, Any] |
     if ious[k] < MIN_TOP_IOU:
         return FoldedScore(path.stem, category, False, "layers", ious[k], None, None,
                            timings_ms=timings)
-    boundary = _inner_boundary(chosen, found.mask)
-    true_boundary = _inner_boundary(truth_top, garment_truth)
+    boundary = inner_boundary(chosen, found.mask)
+    true_boundary = inner_boundary(truth_top, garment_truth)
     distance = cv2.distanceTransform((~true_boundary).astype(np.uint8), cv2.DIST_L2, 5)
     displacement = [float(d) * mm_per_px for d in distance[boundary]]
     if found.axis is None:

@@ -13,7 +13,6 @@ from types import TracebackType
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
-from scipy.spatial.transform import Rotation
 
 from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.arm_group import SimArmGroup
@@ -41,8 +40,8 @@ from adapters.sim.world import (
 from domain.cell import Cell
 from domain.errors import InvalidInput
 from domain.frames import RgbdFrame, Transform
-from domain.geometry import Pose
 from domain.jobs import Scenario
+from domain.planning.look_down import LookDown, tool_pose_for
 from domain.ports import Camera
 
 _log = logging.getLogger("foldcell.sim.scene")
@@ -97,13 +96,6 @@ def _wrist_offset(tilt_rad: float) -> npt.NDArray[np.float64]:
 
 
 WRIST_OFFSET = _wrist_offset(WRIST_CAMERA_TILT_RAD)
-LOOK_HEIGHT_M = 0.8
-"""How high above the table a wrist camera looks down from (:meth:`SimCell.look_down`): the
-structured-light depth's step is 1.8 mm there against 6.5 mm from the top camera's 1.5 m
-(it grows with the square of the distance), finer than a folded layer's 2.5-4 mm (thesis
-§5.2 takes the depth from the wrist's sensor); the view is 0.90 x 0.67 m."""
-
-
 class SimCell:
     """Owns the PyBullet world and everything in it. ``connect()`` before use."""
 
@@ -260,12 +252,11 @@ class SimCell:
 
         return pose
 
-    def look_down(self, arm: str, xy: tuple[float, float], height_m: float = LOOK_HEIGHT_M
-                  ) -> str:
-        """Move ``arm`` so that its wrist camera looks straight down at the table point ``xy``
-        (world m) from ``height_m``, its image's x along the world's x; returns the camera's
-        name. Planned and executed like any motion; raises ``PlanningFailed`` when the arm
-        cannot get there, ``InvalidInput`` when it does not arrive."""
+    def look_down(self, arm: str, view: LookDown) -> str:
+        """Move ``arm`` so that its wrist camera looks straight down as ``view`` says
+        (scene set-up for a data set: the unfold stage plans its look itself); returns the
+        camera's name. Planned and executed like any motion; raises ``PlanningFailed`` when
+        the arm cannot get there, ``InvalidInput`` when it does not arrive."""
         body, cid = self.world.arms[arm], self.world.cid
 
         def link(index: int) -> npt.NDArray[np.float64]:
@@ -276,17 +267,13 @@ class SimCell:
             out[:3, 3] = state[4]
             return out
 
-        hand_to_tcp = np.linalg.inv(link(PANDA_HAND_LINK)) @ link(PANDA_TCP_LINK)
-        camera = np.eye(4)
-        camera[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical axis down, image x along x
-        camera[:3, 3] = (xy[0], xy[1], height_m)
-        tcp = camera @ np.linalg.inv(WRIST_OFFSET) @ hand_to_tcp
-        x, y, z, w = (float(v) for v in Rotation.from_matrix(tcp[:3, :3]).as_quat())
-        trajectory = self.planner.plan(arm, Pose((float(tcp[0, 3]), float(tcp[1, 3]),
-                                                  float(tcp[2, 3])), (x, y, z, w)))
+        tool_to_camera = np.linalg.inv(link(PANDA_TCP_LINK)) @ link(PANDA_HAND_LINK) @ WRIST_OFFSET
+        trajectory = self.planner.plan(arm, tool_pose_for(view.camera_to_world(),
+                                                          tool_to_camera))
         done = self.arms[arm].execute(trajectory)
         if not done.completed:
-            raise InvalidInput(f"the {arm} arm did not reach its look at {xy}: {done.message}")
+            raise InvalidInput(f"the {arm} arm did not reach its look at {view.centre}: "
+                               f"{done.message}")
         return f"{arm}-wrist"
 
     def wrist_views(self, arm: str, step_deg: float, limit_deg: float = 165.0

@@ -38,11 +38,15 @@ at the default mesh) rather than a rounded fold. Thickness is a per-category con
 top layer must :meth:`LayerSupport.release` it first (the pins would hold the cloth against
 the gripper); once released, the layers pass through each other again.
 
-Folded scenes: :func:`lay_out_folded` folds the garment for scene set-up with a kinematic
-hinge (every vertex of the moving part anchored to an invisible static body rotated half a
-turn about the axis), not with the arms: it is the operator's folding, not a motion the
-pipeline plans, and it is an order of magnitude faster and never misses. The scripted arm
-fold, :func:`fold_with_arms`, is the robot's.
+Folded scenes: :func:`lay_out_folded` folds the garment for scene set-up, not with the arms:
+it is the operator's folding, not a motion the pipeline plans. The settled cloth is put into
+its folded shape (:func:`folded_shape`: mirrored across each axis, layers at the thickness
+and twice it, the cloth beside the axis moved onto it) and loaded again in that shape, so the
+creases are set rather than bent springs, with its collision margin at the thickness, and
+each top layer is pinned. :func:`hinge_fold`, a half-turn of the layer about the axis by
+anchors, is what it replaced (its crease rolled up 15-21 mm high); the crease-memory tests
+still fold with it, as a bent crease is what they need. The scripted arm fold,
+:func:`fold_with_arms`, is the robot's.
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ from adapters.sim.arm_group import execute_together
 from adapters.sim.barycentric import cover
 from adapters.sim.garment import SimGarment
 from adapters.sim.ground_truth import project
+from adapters.sim.meshing import ClothMesh, write_obj
 from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import InvalidInput, PlanningFailed
 from domain.frames import RgbdFrame
@@ -404,59 +409,6 @@ def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
     return img.astype(bool)
 
 
-CREASE_REACH_M = 0.05
-"""How far from the crease's edges the cloth is searched for the garment's outer boundary
-along the fold: more than the roll the simulated crease makes (about one 3.5 cm mesh edge at
-the default 500 vertices), less than a folded layer's width."""
-
-
-CREASE_END_BAND_M = 0.01
-"""Cloth this near the axis's line counts as on it, for where the axis ends."""
-
-
-def _crease_ends(vertices: Points3, triangles: npt.NDArray[np.integer], moving: Indices,
-                 axis_dir: npt.NDArray[np.float64]
-                 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The two ends (3,) world metres of a fold's axis as the cloth lies now, on the garment's
-    outer boundary along the crease (thesis §5.7 annotates the axis with "its right side
-    aligned with the outer side of the garment boundary"): the outermost, along
-    ``axis_dir``, of the midpoints of the mesh edges that join the folded part ``moving`` to
-    the rest, moved out to the furthest cloth within :data:`CREASE_REACH_M` of their line.
-    The simulated crease rolls up over about a mesh edge beyond those midpoints (see the
-    module's notes); the boundary seen from above is the roll's outer side. Measured after the
-    fold, since the cloth slides a little while it folds, these lie on the garment (the
-    planned axis's ends can fall a few pixels off it)."""
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    inside = np.isin(edges, moving)
-    crossing = edges[inside[:, 0] != inside[:, 1]]
-    if len(crossing) == 0:
-        raise InvalidInput("the fold axis does not cross the garment")
-    mid = 0.5 * (vertices[crossing[:, 0]] + vertices[crossing[:, 1]])
-    d = horizontal_unit(axis_dir)[:2]
-    along = mid[:, :2] @ d
-    a, b = mid[int(np.argmin(along))], mid[int(np.argmax(along))]
-    normal = np.array([-d[1], d[0]])
-    if float((vertices[:, :2].mean(axis=0) - a[:2]) @ normal) > 0:
-        normal = -normal  # outwards, away from the garment's body
-    rel = vertices[:, :2] - a[:2]
-    offset = rel @ normal
-    t = rel @ d
-    length = float((b - a)[:2] @ d)
-    near = (np.abs(offset) <= CREASE_REACH_M) & (t >= 0.0) & (t <= length)
-    # The outermost cloth in each tenth of the crease, and their median: a straight
-    # boundary's offset, not a sleeve's or a leg's that reaches out beside the crease.
-    bins = np.minimum((t[near] / max(length, 1e-9) * 10).astype(np.int64), 9)
-    tops = {k: float(offset[near][bins == k].max()) for k in range(10) if (bins == k).any()}
-    shift = max(float(np.median(list(tops.values()))), 0.0) if tops else 0.0
-    # The ends are the cloth's own vertices within a centimetre of the moved line that lie
-    # furthest along it either way: points of the garment, where a point of the line
-    # itself could fall beside a corner cut off at the crease's end.
-    on_line = np.flatnonzero(near & (np.abs(offset - shift) <= CREASE_END_BAND_M))
-    if on_line.size == 0:
-        return a, b
-    return vertices[on_line[np.argmin(t[on_line])]], vertices[on_line[np.argmax(t[on_line])]]
-
-
 def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
                   rng: np.random.Generator, folds: int, tries: int = 50
                   ) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]]:
@@ -515,6 +467,52 @@ def _mean_edge_m(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer]
     return float(np.linalg.norm(xy[edges[:, 0]] - xy[edges[:, 1]], axis=1).mean())
 
 
+CREASE_SNAP_FRACTION = 0.5
+"""Cloth nearer the fold's axis than this fraction of the mesh's mean edge is moved onto the
+axis (see :func:`folded_shape`)."""
+
+
+def folded_shape(vertices: Points3, folds: Sequence[tuple[npt.NDArray[np.float64],
+                                                          npt.NDArray[np.float64], Indices]],
+                 thickness_m: float, snap_m: float) -> tuple[Points3, list[Indices]]:
+    """The cloth ``vertices`` (V, 3) world metres, lying spread on the table (z = 0), folded
+    over each of ``folds`` (axis point (2,), axis direction (2,), the moving vertices (K,))
+    the way a folded garment lies (thesis Fig. 5.1): the moving part mirrored across the
+    axis, the bottom layer at ``thickness_m`` above the table and each top layer at twice
+    that, the wrinkles of each vertex kept.
+
+    Returns the shape and, per fold, the vertices moved onto its axis: those within ``snap_m``
+    of it either side. Without the snap the fold's edge seen from above would run along
+    whichever vertices lie nearest the axis, a zigzag up to half a mesh edge inside it; on
+    the axis, the garment's boundary there is the straight line the thesis's axis is (§5.1).
+    Top layers must not share vertices.
+    """
+    shape = vertices.copy()
+    # Where the settled sheet lies depends on how far the contact has pushed it out of the
+    # table's margin yet (measured: 1.3 mm of a 4 mm margin after the spawn's settling).
+    shape[:, 2] += thickness_m - float(np.median(vertices[:, 2]))
+    seen = np.zeros(len(vertices), dtype=bool)
+    on_axis: list[Indices] = []
+    for point, direction, moving in folds:
+        if seen[moving].any():
+            raise InvalidInput("the folds' top layers share cloth")
+        seen[moving] = True
+        d = horizontal_unit(np.append(direction, 0.0))[:2]
+        normal = np.array([-d[1], d[0]])
+        dist = (vertices[:, :2] - point) @ normal
+        if float(np.mean(dist[moving])) > 0:
+            normal, dist = -normal, -dist  # negative on the moving side
+        moved = np.zeros(len(vertices), dtype=bool)
+        moved[moving] = True
+        snap = np.flatnonzero(np.abs(dist) < snap_m)
+        folded_dist = np.where(moved, -dist, dist)
+        folded_dist[snap] = 0.0
+        shape[:, :2] += (folded_dist - dist)[:, None] * normal
+        shape[moved, 2] += thickness_m
+        on_axis.append(snap.astype(np.int64))
+    return shape, on_axis
+
+
 def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
                    rng: np.random.Generator, folds: int | None = None, *,
                    item: int | None = None) -> FoldedTruth:
@@ -522,11 +520,20 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
     times over random axes whose top layers do not overlap (thesis §5.1, Fig. 5.1c).
 
     ``folds=None`` draws one or two folds, and folds once where no two fit (some long-sleeved
-    shirts); an explicit count that does not fit raises ``InvalidInput``. Folds by the set-up
-    hinge (:func:`hinge_fold`), then stacks each top layer at the cloth's thickness
-    (:func:`stack_layer`). Returns the axes and top layers as ground truth. ``item``: the
-    garment is that item of its category (``SimWorkspace.item_shape``), else drawn from
-    ``rng``.
+    shirts); an explicit count that does not fit raises ``InvalidInput``. The settled spread
+    cloth is put into its folded shape (:func:`folded_shape`) and loaded again in it, so the
+    shape is its rest shape (the creases take a set, as in :mod:`adapters.sim.crease_memory`),
+    with a collision margin of the cloth's thickness, so the bottom layer lies at its
+    thickness on the table; each top layer is pinned at twice that (nothing else would hold
+    it on the bottom layer: see "Layer thickness" above). Returns the axes and top layers as
+    ground truth. ``item``: the garment is that item of its category
+    (``SimWorkspace.item_shape``), else drawn from ``rng``.
+
+    This replaced a simulated half-turn of each top layer (:func:`hinge_fold`), measured on
+    the 195 configurations of ``foldcell sim dataset --scenario folded``: the mass-spring
+    crease could not fold flat over its 3.5 cm mesh edges and rolled up 15-21 mm high over
+    the 2-3 cm beside the axis, and the bottom layer lay on the 4 mm collision margin, so the
+    top layer stood at 1.7 times the bottom's height rather than twice it (§5.4's model).
     """
     if folds not in (None, 1, 2):
         raise InvalidInput("the folded scenario folds once or twice")
@@ -543,25 +550,35 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
             plan = _sample_folds(xy, garment.mesh.triangles, rng, 1)
     else:
         plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
+    snap = CREASE_SNAP_FRACTION * _mean_edge_m(xy, garment.mesh.triangles)
+    shape, on_axis = folded_shape(verts, plan, thickness, snap)
+    mesh = garment.mesh
+    path = write_obj(ClothMesh(vertices=shape, triangles=mesh.triangles, uv=mesh.uv,
+                               landmarks=mesh.landmarks, boundary=mesh.boundary),
+                     world.asset_dir / f"{world.new_asset_name('folded')}.obj")
+    garment.body = world.reload_cloth(garment.body, path, collision_margin_m=thickness)
     truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness)
-    z0 = float(np.median(verts[:, 2]))
-    # The crease is left free, one mesh edge either side: pinned (zero-mass) vertices next to
-    # the crease's compressed springs made a second fold explode (T-shirts, 3 seeds of 3).
-    band = _mean_edge_m(xy, garment.mesh.triangles)
-    for point2, dir2, moving in plan:
-        axis_point = np.array([point2[0], point2[1], z0])
-        axis_dir = np.array([dir2[0], dir2[1], 0.0])
-        hinge = _hinge_dir(xy[moving], axis_point, axis_dir)
-        hold = hinge_fold(world, garment, moving, axis_point, hinge, lift_m=thickness,
-                          free_band_m=band)
-        truth.supports.append(stack_layer(world, garment, moving, thickness, hold=hold,
-                                          pin=hold.vertices.copy()))
+    for _, _, moving in plan:
+        anchors = [world.anchor(garment.body, int(v), -1) for v in moving]
+        truth.supports.append(LayerSupport(world, garment.body, -1, anchors, moving.copy(),
+                                           np.full(len(moving), thickness)))
         truth.top_layers.append(moving)
     world.step(workspace.settle_steps // 4)
     now = garment.vertices(world)
-    truth.axes = [_crease_ends(now, garment.mesh.triangles, moving, np.append(dir2, 0.0))
-                  for _, dir2, moving in plan]
+    truth.axes = [_axis_ends(now, ends, direction)
+                  for (_, direction, _), ends in zip(plan, on_axis, strict=True)]
     return truth
+
+
+def _axis_ends(vertices: Points3, on_axis: Indices, direction: npt.NDArray[np.float64]
+               ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The two ends (3,) world metres of a fold's axis: of the cloth's vertices put on the
+    axis (``on_axis``), the furthest along ``direction`` (2,) either way, as they lie now
+    (thesis §5.7 annotates the axis on "the outer side of the garment boundary")."""
+    if on_axis.size == 0:
+        raise InvalidInput("the fold axis does not cross the garment")
+    along = vertices[on_axis, :2] @ horizontal_unit(np.append(direction, 0.0))[:2]
+    return vertices[on_axis[np.argmin(along)]], vertices[on_axis[np.argmax(along)]]
 
 
 # -- ground truth in an image -----------------------------------------------------------------

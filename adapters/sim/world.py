@@ -264,14 +264,18 @@ class SimWorld:
             "collision_margin_m": collision_margin_m, "texture": texture}
         return int(body)
 
-    def reload_cloth(self, body: int, obj_path: Path) -> int:
+    def reload_cloth(self, body: int, obj_path: Path, *,
+                     collision_margin_m: float | None = None) -> int:
         """Load the cloth ``body`` anew from ``obj_path`` (the same mesh, vertex for vertex,
         in a new shape), with the same mass, springs and texture, in place of the old body;
-        returns the new body. The springs' rest lengths are those of the new shape. Raises
-        ``InvalidInput`` while anything holds the cloth (its anchors would be lost)."""
+        returns the new body. The springs' rest lengths are those of the new shape.
+        ``collision_margin_m``: a new margin, else the old one. Raises ``InvalidInput`` while
+        anything holds the cloth (its anchors would be lost)."""
         if self.anchored(body):
             raise InvalidInput("a cloth held by anchors cannot be reloaded")
         args = self._cloth_args.pop(body)
+        if collision_margin_m is not None:
+            args["collision_margin_m"] = collision_margin_m
         rest = self.cloth_rest.pop(body, None)
         triangles = self.cloth_triangles.pop(body, None)
         p.removeBody(body, physicsClientId=self.cid)

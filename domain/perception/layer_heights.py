@@ -47,26 +47,28 @@ class LayerHeights:
         return 2.0 * self.delta_mm
 
 
-def two_means(h: Heights, iterations: int = 100
-              ) -> tuple[float, float, npt.NDArray[np.bool_]]:
-    """k-means with k = 2 on 1-D heights (Lloyd's iterations from the extremes), the EM's
-    initialisation of thesis §5.4: the lower and the upper centre and the upper cluster's
-    membership.
+def two_means(h: Heights, weights: Heights | None = None, iterations: int = 100
+              ) -> tuple[float, float, float]:
+    """k-means with k = 2 on 1-D heights ``h`` (N,) mm, each counted ``weights`` (N,) times
+    (once when None): Lloyd's iterations from the extremes, the EM's initialisation of
+    thesis §5.4. Returns the lower and the upper centre and the upper cluster's share.
 
     In one dimension the two clusters are split by the centres' midpoint, so each iteration
     is one comparison per height (scikit-learn's KMeans, with its restarts, took 0.4 s on the
     40 000 inner pixels of a towel: more than the whole perception's budget)."""
+    w = np.ones_like(h) if weights is None else np.asarray(weights, dtype=np.float64)
     lo, hi = float(h.min()), float(h.max())
     upper = h > 0.5 * (lo + hi)
     for _ in range(iterations):
         if upper.all() or not upper.any():
             break
-        lo, hi = float(h[~upper].mean()), float(h[upper].mean())
+        lo = float(np.average(h[~upper], weights=w[~upper]))
+        hi = float(np.average(h[upper], weights=w[upper]))
         moved = h > 0.5 * (lo + hi)
         if np.array_equal(moved, upper):
             break
         upper = moved
-    return lo, hi, upper
+    return lo, hi, float(w[upper].sum() / w.sum())
 
 
 def _log_normal(h: Heights, mu: float, sigma: float) -> Heights:
@@ -81,22 +83,49 @@ def estimate_layer_heights(heights: Heights, *, max_iterations: int = MAX_ITERAT
     Initialised by k-means with k = 2 on the heights: Δ⁽⁰⁾ from the two centres by
     eqs. 5.11–5.12 (the least-squares Δ of c_B ≈ Δ and c_T ≈ 2Δ), the priors from the
     clusters' sizes, σ⁽⁰⁾ the heights' sample standard deviation. Then the E step (eq. 5.13)
-    and the M step (eqs. 5.14–5.16) until Δ and σ settle."""
+    and the M step (eqs. 5.14–5.16) until Δ and σ settle.
+
+    Departure: the EM is run a second time from the bottom layer's side (Δ⁽⁰⁾ the median
+    height, the priors from the heights above 1.5 Δ⁽⁰⁾), and the fit with the higher
+    likelihood (eq. 5.10) is kept. Where the top layer is small (a shorts' leg, a few per
+    cent of the pixels), k-means splits the bottom layer's spread of heights in two and the
+    EM from there converges to Δ at half the bottom's height with every pixel on top (the
+    tied model then is one Gaussian); measured on simulated shorts seen from 0.8 m, the
+    second start found Δ = 3.3 mm (3 mm simulated) at a higher likelihood."""
     h = np.asarray(heights, dtype=np.float64).ravel()
     h = h[np.isfinite(h)]
     if h.size < 2:
         raise PerceptionFailed("too few known heights on the garment to estimate its layers")
-    c_b, c_t, upper = two_means(h)
-    delta = (c_b + 2.0 * c_t) / 5.0
-    pi_t = float(np.mean(upper))
-    pi_b = 1.0 - pi_t
     sigma = max(float(np.std(h, ddof=1)), MIN_SIGMA_MM)
+    median = float(np.median(h))
     # A depth sensor reports whole millimetres, so a garment's tens of thousands of heights,
     # taken to a hundredth of a millimetre (the table's fitted plane adds fractions), take a
     # few thousand values at most: each distinct value once, weighted by its count, is the
-    # same EM at a fraction of the cost.
-    h, counts = np.unique(np.round(h, 2), return_counts=True)
+    # same k-means and EM at a fraction of the cost.
+    values, counts = np.unique(np.round(h, 2), return_counts=True)
     w = counts / counts.sum()
+    c_b, c_t, upper_share = two_means(values, w)
+    starts = [((c_b + 2.0 * c_t) / 5.0, upper_share),
+              (median, float(np.mean(h > 1.5 * median)))]
+    fits = [_em(values, w, delta, pi_t, sigma, max_iterations, tolerance_mm)
+            for delta, pi_t in starts]
+    return max(fits, key=lambda fit: _weighted_log_likelihood(values, w, fit))
+
+
+def _weighted_log_likelihood(h: Heights, w: Heights, layers: LayerHeights) -> float:
+    """Σ w log p(h | θ) of eq. 5.10 over distinct heights ``h`` (N,) mm, weights ``w`` (N,)."""
+    log_t = np.log(max(layers.pi_top, 1e-300)) + _log_normal(h, layers.mu_top_mm,
+                                                             layers.sigma_mm)
+    log_b = np.log(max(layers.pi_bottom, 1e-300)) + _log_normal(h, layers.mu_bottom_mm,
+                                                                layers.sigma_mm)
+    return float(np.sum(w * np.logaddexp(log_t, log_b)))
+
+
+def _em(h: Heights, w: Heights, delta: float, pi_t: float, sigma: float,
+        max_iterations: int, tolerance_mm: float) -> LayerHeights:
+    """The EM of §5.4 over distinct heights ``h`` (N,) mm with weights ``w`` (N,) summing
+    to 1, from Δ⁽⁰⁾ = ``delta``, π_T⁽⁰⁾ = ``pi_t`` and σ⁽⁰⁾ = ``sigma``."""
+    pi_b = 1.0 - pi_t
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
         # E step (eq. 5.13), in logs: a height many σ from both means underflows otherwise.

@@ -74,12 +74,12 @@ def expected_fit() -> dict[str, list[float]]:
     return first_fit_in_process()
 
 
-# Two moments: each trial runs a whole job (150-190 s), and CI keeps under 30 minutes;
-# ``scripts/fault_soak.py`` runs many, by hand. The same jobs show that a spread job runs
-# over Zenoh at all and fits what the in-process cell fits: a separate job that only did
-# that cost CI another 150 s.
-@pytest.mark.parametrize(("trial", "freeze"), [(1, False), (4, True)],
-                         ids=["killed-1", "frozen"])
+# One moment, a frozen device server (a cut cable: the harder case, as nothing tells the
+# service it is gone but silence): each trial runs a whole job (150-190 s), and CI keeps
+# under 30 minutes; ``scripts/fault_soak.py`` runs many, killed at random moments, by hand.
+# The same job shows that a spread job runs over Zenoh at all and fits what the in-process
+# cell fits: a separate job that only did that cost CI another 150 s.
+@pytest.mark.parametrize(("trial", "freeze"), [(4, True)], ids=["frozen"])
 def test_a_killed_device_server_pauses_the_job_and_a_resume_finishes_it(
     tmp_path: Path, trial: int, freeze: bool, expected_fit: dict[str, list[float]],
 ) -> None:

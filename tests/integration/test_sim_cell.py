@@ -10,6 +10,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from adapters.sim.camera import XTION_640, XTION_HEIGHT, XTION_WIDTH
 from adapters.sim.cell import WRIST_FORCE_NM, WRIST_JOINT, WRIST_SPEED_RAD_S, SimCell
 from adapters.sim.config import SimConfig
 from adapters.sim.grip_torsion import patch_turn
@@ -19,6 +20,8 @@ from domain.errors import InvalidInput
 from domain.garments import GarmentCategory
 from domain.geometry import Pose
 from domain.jobs import Scenario
+from domain.perception.projection import world_to_pixels
+from domain.planning.look_down import look_at_garment
 
 
 @pytest.fixture
@@ -199,14 +202,20 @@ def test_a_hanging_garment_turns_with_the_wrist_and_keeps_its_shape_in_the_hands
 
 def test_a_wrist_camera_looks_straight_down_at_the_garment_past_its_fingers(sim):
     sim.workspace.prepare(Scenario.SPREAD, ["shorts"], 2017)
-    centre = sim.workspace.garments[0].vertices(sim.world)[:, :2].mean(axis=0)
-    camera = sim.look_down("right", (float(centre[0]), float(centre[1])))
+    xy = sim.workspace.garments[0].vertices(sim.world)[:, :2]
+    view = look_at_garment(xy, XTION_640, (XTION_WIDTH, XTION_HEIGHT))
+    camera = sim.look_down("right", view)
     assert camera == "right-wrist"
     frame, seg = sim.cameras[camera].capture_with_segmentation()
     pose = frame.camera_to_world
+    np.testing.assert_allclose(pose, view.camera_to_world(), atol=0.01)
     assert pose[2, 2] == pytest.approx(-1.0, abs=1e-3)  # the optical axis points down
     assert pose[2, 3] == pytest.approx(0.8, abs=0.01)
-    assert pose[:2, 3] == pytest.approx(centre, abs=0.01)
+    # The whole garment is in view, with table around it.
+    on_table = world_to_pixels(np.column_stack([xy, np.zeros(len(xy))]), frame.intrinsics,
+                               pose)
+    assert (on_table.min(axis=0) > 10).all()
+    assert (on_table.max(axis=0) < [630, 470]).all()
     assert not np.isin(seg.body, list(sim.world.arms.values())).any()  # no gripper in view
     garment = np.isin(seg.body, sim.world.cloths)
     assert garment.mean() > 0.1

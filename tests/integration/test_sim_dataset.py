@@ -134,20 +134,26 @@ def test_a_folded_data_set_of_items_seen_from_a_wrist_keeps_what_it_made(tmp_pat
 
     runner = CliRunner()
     args = ["sim", "dataset", "--scenario", "folded", "--items", "1", "--per-item", "1",
-            "--seed", "2017", "--view", "wrist", "--out", str(tmp_path)]
+            "--seed", "2017", "--view", "wrist", "-g", "shorts", "--out", str(tmp_path)]
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
     assert "1 samples made now; 1 of 1" in result.output
     meta = json.loads((tmp_path / "0000.json").read_text())
-    assert meta["item"] == "towel-0"
-    assert meta["category"] == "towel"
+    assert meta["item"] == "shorts-0"
+    assert meta["category"] == "shorts"
     assert meta["folds"]
     assert meta["camera"] in ("right-wrist", "left-wrist")
     assert meta["mm_per_px"] == pytest.approx(800 / meta["intrinsics"]["fx"], rel=0.02)
     depth = cv2.imread(str(tmp_path / meta["depth"]), cv2.IMREAD_UNCHANGED)
     assert 780 < np.median(depth[depth > 0]) < 820  # the table, 0.8 m below, in mm
+    # All of the garment is in view, with table around it.
+    mask = cv2.imread(str(tmp_path / meta["mask"]), cv2.IMREAD_GRAYSCALE) > 0
+    assert mask.any()
+    inner = np.zeros_like(mask)
+    inner[10:-10, 10:-10] = True
+    assert not (mask & ~inner).any()
     manifest = json.loads((tmp_path / "dataset.json").read_text())
-    assert manifest["made_by"].endswith("--items 1 --per-item 1 --seed 2017 --view wrist")
+    assert "--items 1 --per-item 1 --seed 2017 --view wrist" in manifest["made_by"]
     again = runner.invoke(cli, args)  # an interrupted run goes on: nothing left to make
     assert again.exit_code == 0, again.output
     assert "0 samples made now; 1 of 1" in again.output

@@ -56,6 +56,21 @@ def test_a_folded_towel_shows_its_top_layer_above_the_bottom_layer_in_depth(sim)
     assert step >= 0.002, f"top layer only {step * 1000:.1f} mm above the bottom in depth"
 
 
+def test_a_folded_towel_lies_in_two_flat_layers_at_its_thickness_and_twice_it(sim):
+    truth = folding.lay_out_folded(sim.workspace, GarmentCategory.TOWEL,
+                                   np.random.default_rng(5), folds=1)
+    verts = sim.workspace.garments[0].vertices(sim.world)
+    top = truth.top_layers[0]
+    bottom = np.setdiff1d(np.arange(len(verts)), top)
+    thickness = truth.thickness_m
+    # Thesis §5.4's model: the bottom layer at Δ above the table, the top one at 2Δ.
+    assert abs(float(np.median(verts[bottom, 2])) - thickness) < 0.001
+    assert abs(float(np.median(verts[top, 2])) - 2 * thickness) < 0.001
+    # The crease lies flat: no roll standing over the layers (the mass-spring crease of a
+    # half-turned layer stood 15-21 mm high).
+    assert float(verts[:, 2].max()) < 2 * thickness + 0.003
+
+
 def test_two_folds_give_non_overlapping_top_layers_inside_the_garment(sim):
     truth = folding.lay_out_folded(sim.workspace, GarmentCategory.TOWEL,
                                    np.random.default_rng(3), folds=2)

@@ -41,6 +41,19 @@ def test_the_tied_mean_em_recovers_the_layer_thickness_and_the_spread():
         assert fit.mu_top_mm == pytest.approx(2 * fit.mu_bottom_mm)
 
 
+def test_a_small_top_layer_is_not_lost_to_a_split_of_the_bottom_layers_spread():
+    # A shorts' leg folded over: 4 % of the pixels on top, heights as a wrist camera at 0.8 m
+    # measures them. k-means alone splits the bottom layer in two, and the EM from there fits
+    # every pixel as the top layer at half the bottom's height.
+    rng = np.random.default_rng(3)
+    top = rng.random(60_000) < 0.04
+    h = np.where(top, rng.normal(6.0, 1.1, top.size), rng.normal(3.0, 1.1, top.size))
+    fit = estimate_layer_heights(h)
+    assert fit.delta_mm == pytest.approx(3.0, rel=0.05)
+    assert fit.sigma_mm == pytest.approx(1.1, rel=0.05)
+    assert fit.pi_top == pytest.approx(0.04, abs=0.02)
+
+
 def _folded_rectangle(rng: np.random.Generator, *, flap: bool = True, edge: bool = True
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A garment x 100-299, y 60-179 px whose right 60 px are a flap folded over the axis

@@ -1,0 +1,91 @@
+"""Where the unfolding takes hold of a folded layer and holds the garment down
+(``domain.planning.unfold_plans``, thesis §5.6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from domain.errors import InvalidInput
+from domain.planning.fold_motion import arm_folds
+from domain.planning.unfold_plans import (
+    grasp_candidates,
+    hold_candidates,
+    inner_boundary,
+    unfold_fold,
+)
+
+AXIS = np.array([[249.0, 40.0], [249.0, 159.0]])  # the fold's edge, on the garment's outline
+
+
+def _folded_rectangle() -> tuple[np.ndarray, np.ndarray]:
+    """A garment over x 50-249, y 40-159 px, its right end folded over: the top layer covers
+    x 180-249 with a slanted inner edge (x 170-190 from top to bottom)."""
+    garment = np.zeros((200, 300), dtype=bool)
+    garment[40:160, 50:250] = True
+    yy, xx = np.mgrid[0:200, 0:300]
+    top = garment & (xx >= 170 + (yy - 40) / 6)
+    return top, garment
+
+
+def test_grasp_points_lie_on_the_layers_inner_edge_farthest_from_the_axis_first():
+    top, garment = _folded_rectangle()
+    pts = grasp_candidates(top, garment, AXIS, count=6)
+    assert len(pts) == 6
+    inner = inner_boundary(top, garment)
+    assert all(inner[int(y), int(x)] for x, y in pts)
+    distance = AXIS[0, 0] - pts[:, 0]
+    assert np.all(np.diff(distance) <= 0)
+    # Spread along the edge, not bunched: the picks span most of its 120 px.
+    assert np.ptp(pts[:, 1]) > 80
+
+
+def test_the_inner_edge_is_not_the_garments_outline():
+    top, garment = _folded_rectangle()
+    inner = inner_boundary(top, garment)
+    ys, xs = np.nonzero(inner)
+    assert xs.max() < 195  # nothing on the fold's edge at x = 249
+    assert ys.min() >= 40
+    assert ys.max() <= 159
+
+
+def test_a_top_layer_with_no_edge_on_the_garment_has_nothing_to_grasp():
+    garment = np.zeros((100, 100), dtype=bool)
+    garment[20:80, 20:80] = True
+    with pytest.raises(InvalidInput):
+        grasp_candidates(garment.copy(), garment, np.array([[20.0, 20.0], [20.0, 80.0]]))
+
+
+def test_holding_points_lie_on_the_bottom_layer_clear_of_the_top_one_nearest_the_axis_first():
+    top, garment = _folded_rectangle()
+    pts = hold_candidates(top, garment, AXIS, clearance_px=12, count=5)
+    assert len(pts) == 5
+    for x, y in pts:
+        assert garment[int(y), int(x)]
+        assert not top[int(y), int(x)]
+        assert 52 <= y <= 147
+        assert x >= 62
+        assert x <= 170 + (y - 40) / 6 - 11  # and of the top layer
+    distance = AXIS[0, 0] - pts[:, 0]
+    assert np.all(np.diff(distance) >= 0)
+
+
+def test_a_bottom_layer_too_small_to_press_gives_no_holding_point():
+    top, garment = _folded_rectangle()
+    assert len(hold_candidates(top, garment, AXIS, clearance_px=80)) == 0
+
+
+def test_the_unfolding_path_carries_the_grasp_over_the_axis_to_its_mirror_image():
+    fold = unfold_fold(np.array([0.10, 0.0]), np.array([[0.25, -0.2], [0.25, 0.2]]))
+    (part,) = arm_folds(fold, [0.004])
+    end = part.path[-1]
+    # The grasp (moved a little in, onto the layer) lands mirrored across x = 0.25.
+    assert part.grasp[0] < 0.25 < end[0]
+    assert end[0] - 0.25 == pytest.approx(0.25 - part.grasp[0], abs=1e-6)
+    assert end[1] == pytest.approx(part.grasp[1], abs=1e-6)
+    assert part.path[:, 2].max() > 0.1  # over a peak above the axis
+
+
+def test_an_axis_without_length_is_refused():
+    with pytest.raises(InvalidInput):
+        unfold_fold(np.array([0.1, 0.0]), np.array([[0.25, 0.0], [0.25, 0.0]]))
