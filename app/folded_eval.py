@@ -3,9 +3,10 @@
 
 A sample of ``foldcell sim dataset --scenario folded`` is ``NNNN.json`` with its
 ``NNNN_rgb.png``, ``NNNN_depth.png`` (uint16 mm, 0 = missing) and, per fold, a top-layer mask
-and the true axis's ends in pixels. A sample succeeds when the chosen top layer overlaps a
-true one by IoU >= :data:`MIN_TOP_IOU` and its axis is within :data:`MAX_AXIS_DEG` and
-:data:`MAX_AXIS_MM` of that fold's axis.
+and the true axis's ends in pixels. The layer chosen to unfold first belongs to the fold whose
+true top layer it overlaps most. A sample succeeds when the top layers found on that fold
+overlap its true one by IoU >= :data:`MIN_TOP_IOU` and the chosen layer's axis is within
+:data:`MAX_AXIS_DEG` and :data:`MAX_AXIS_MM` of the fold's.
 """
 
 from __future__ import annotations
@@ -123,23 +124,31 @@ def score_sample(path: Path, background: BackgroundModel, meta: dict[str, Any] |
     if found.chosen is None:
         return FoldedScore(path.stem, category, False, "layers", 0.0, None, None,
                            timings_ms=timings)
+    # The chosen layer's fold is the one whose true top layer it overlaps most; that fold's
+    # layer is scored with every component found on it, as one fold can leave two (a pair
+    # of pants folded across both legs), each of which §5.5 unfolds in turn.
     chosen = found.top_layers[found.chosen].mask
-    ious = [float((chosen & t).sum()) / float((chosen | t).sum()) for t, _ in truths]
-    k = int(np.argmax(ious))
+    k = int(np.argmax([(chosen & t).sum() for t, _ in truths]))
     truth_top, truth_axis = truths[k]
-    if ious[k] < MIN_TOP_IOU:
-        return FoldedScore(path.stem, category, False, "layers", ious[k], None, None,
+    mine = np.zeros_like(truth_top)
+    for layer in found.top_layers:
+        hits = [int((layer.mask & t).sum()) for t, _ in truths]
+        if hits[k] > 0 and hits[k] == max(hits):
+            mine |= layer.mask
+    iou = float((mine & truth_top).sum()) / max(float((mine | truth_top).sum()), 1.0)
+    if iou < MIN_TOP_IOU:
+        return FoldedScore(path.stem, category, False, "layers", iou, None, None,
                            timings_ms=timings)
-    boundary = inner_boundary(chosen, found.mask)
+    boundary = inner_boundary(mine, found.mask)
     true_boundary = inner_boundary(truth_top, garment_truth)
     distance = cv2.distanceTransform((~true_boundary).astype(np.uint8), cv2.DIST_L2, 5)
     displacement = [float(d) * mm_per_px for d in distance[boundary]]
     if found.axis is None:
-        return FoldedScore(path.stem, category, False, "axis", ious[k], None, None,
+        return FoldedScore(path.stem, category, False, "axis", iou, None, None,
                            timings_ms=timings)
     angle, offset = _axis_errors(found.axis, truth_axis, mm_per_px)
     ok = angle <= MAX_AXIS_DEG and offset <= MAX_AXIS_MM
-    return FoldedScore(path.stem, category, ok, None if ok else "axis", ious[k], angle,
+    return FoldedScore(path.stem, category, ok, None if ok else "axis", iou, angle,
                        offset, displacement if ok else [], timings)
 
 

@@ -461,30 +461,27 @@ def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer
     raise InvalidInput("no pair of non-overlapping folds fits this garment")
 
 
-def _mean_edge_m(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer]) -> float:
-    """The mean edge length (m) of a mesh over (V, 2) points ``xy``."""
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    return float(np.linalg.norm(xy[edges[:, 0]] - xy[edges[:, 1]], axis=1).mean())
+CREASE_SQUEEZE = 0.05
+"""The crease's strip of cloth (see :func:`folded_shape`) is pressed to this fraction of its
+width against the axis."""
 
 
-CREASE_SNAP_FRACTION = 0.5
-"""Cloth nearer the fold's axis than this fraction of the mesh's mean edge is moved onto the
-axis (see :func:`folded_shape`)."""
-
-
-def folded_shape(vertices: Points3, folds: Sequence[tuple[npt.NDArray[np.float64],
-                                                          npt.NDArray[np.float64], Indices]],
-                 thickness_m: float, snap_m: float) -> tuple[Points3, list[Indices]]:
+def folded_shape(vertices: Points3, triangles: npt.NDArray[np.integer],
+                 folds: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
+                                       Indices]],
+                 thickness_m: float) -> tuple[Points3, list[Indices]]:
     """The cloth ``vertices`` (V, 3) world metres, lying spread on the table (z = 0), folded
     over each of ``folds`` (axis point (2,), axis direction (2,), the moving vertices (K,))
     the way a folded garment lies (thesis Fig. 5.1): the moving part mirrored across the
     axis, the bottom layer at ``thickness_m`` above the table and each top layer at twice
-    that, the wrinkles of each vertex kept.
+    that, the wrinkles of each vertex kept. ``triangles``: (T, 3) the mesh.
 
-    Returns the shape and, per fold, the vertices moved onto its axis: those within ``snap_m``
-    of it either side. Without the snap the fold's edge seen from above would run along
-    whichever vertices lie nearest the axis, a zigzag up to half a mesh edge inside it; on
-    the axis, the garment's boundary there is the straight line the thesis's axis is (§5.1).
+    The crease's strip (the cloth as far from the axis as the farthest vertex of a triangle
+    that the axis crosses) is pressed against the axis, to :data:`CREASE_SQUEEZE` of its
+    width: every edge along the strip's sides then lies on the axis, and the fold's edge
+    seen from above is the straight line the thesis's axis is (§5.1). Mirrored as it is,
+    that edge would run along whichever vertices lie nearest the axis, a zigzag up to a mesh
+    edge inside it. Returns the shape and, per fold, the vertices of its crease's strip.
     Top layers must not share vertices.
     """
     shape = vertices.copy()
@@ -492,7 +489,7 @@ def folded_shape(vertices: Points3, folds: Sequence[tuple[npt.NDArray[np.float64
     # table's margin yet (measured: 1.3 mm of a 4 mm margin after the spawn's settling).
     shape[:, 2] += thickness_m - float(np.median(vertices[:, 2]))
     seen = np.zeros(len(vertices), dtype=bool)
-    on_axis: list[Indices] = []
+    creases: list[Indices] = []
     for point, direction, moving in folds:
         if seen[moving].any():
             raise InvalidInput("the folds' top layers share cloth")
@@ -504,13 +501,17 @@ def folded_shape(vertices: Points3, folds: Sequence[tuple[npt.NDArray[np.float64
             normal, dist = -normal, -dist  # negative on the moving side
         moved = np.zeros(len(vertices), dtype=bool)
         moved[moving] = True
-        snap = np.flatnonzero(np.abs(dist) < snap_m)
+        crossed = triangles[moved[triangles].any(axis=1) & ~moved[triangles].all(axis=1)]
+        if len(crossed) == 0:
+            raise InvalidInput("the fold axis does not cross the garment")
+        width = float(np.abs(dist[crossed]).max())
+        strip = np.flatnonzero(np.abs(dist) <= width)
         folded_dist = np.where(moved, -dist, dist)
-        folded_dist[snap] = 0.0
+        folded_dist[strip] = CREASE_SQUEEZE * np.abs(dist[strip])
         shape[:, :2] += (folded_dist - dist)[:, None] * normal
         shape[moved, 2] += thickness_m
-        on_axis.append(snap.astype(np.int64))
-    return shape, on_axis
+        creases.append(strip.astype(np.int64))
+    return shape, creases
 
 
 def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
@@ -550,8 +551,7 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
             plan = _sample_folds(xy, garment.mesh.triangles, rng, 1)
     else:
         plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
-    snap = CREASE_SNAP_FRACTION * _mean_edge_m(xy, garment.mesh.triangles)
-    shape, on_axis = folded_shape(verts, plan, thickness, snap)
+    shape, on_axis = folded_shape(verts, garment.mesh.triangles, plan, thickness)
     mesh = garment.mesh
     path = write_obj(ClothMesh(vertices=shape, triangles=mesh.triangles, uv=mesh.uv,
                                landmarks=mesh.landmarks, boundary=mesh.boundary),
@@ -572,8 +572,9 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
 
 def _axis_ends(vertices: Points3, on_axis: Indices, direction: npt.NDArray[np.float64]
                ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The two ends (3,) world metres of a fold's axis: of the cloth's vertices put on the
-    axis (``on_axis``), the furthest along ``direction`` (2,) either way, as they lie now
+    """The two ends (3,) world metres of a fold's axis: of the vertices of its crease's strip
+    (``on_axis``, pressed against the axis), the furthest along ``direction`` (2,) either
+    way, as they lie now
     (thesis §5.7 annotates the axis on "the outer side of the garment boundary")."""
     if on_axis.size == 0:
         raise InvalidInput("the fold axis does not cross the garment")

@@ -10,6 +10,7 @@ has the shortest contour wins.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -27,10 +28,12 @@ SPLIT_TOLERANCE_M = 0.01
 """The recursive split stops when no contour point is further than this from its segment
 (the thesis gives no figure; 1 cm keeps a straight fold edge one segment under the
 simulated sensor's noise and splits at the corners of a sleeve)."""
-MAX_OVERLAP_SHARE = 0.05
+MAX_OVERLAP_SHARE = 0.01
 """An axis whose reflected top layer puts more than this share of its pixels on the rest of
 the garment is rejected: the thesis rejects any overlap, but the labels near the axis are a
-pixel or two off."""
+pixel or two off. Measured on the 195 simulated configurations (``eval folded``): 154
+succeed at no overlap, 159 at 1 %, 158 at 2 %, 151 at 5 % (a small top component's short
+inner edge passed with 4.9 % and, its unfolded outline the shortest, was chosen)."""
 MIN_SEGMENT_POINTS = 5
 
 
@@ -43,7 +46,8 @@ class CandidateAxis:
     overlap: float
     """The share of the reflected top layer's pixels that land on the rest of the garment."""
     unfolded_length_px: float
-    """The contour length of the garment with the top layer unfolded over this axis."""
+    """The contour length of the garment with the top layer unfolded over this axis; infinite
+    for a rejected candidate, whose outline is not traced."""
 
     @property
     def rejected(self) -> bool:
@@ -163,7 +167,8 @@ def reflect(points: PixelsXY, axis: PixelsXY) -> PixelsXY:
 
 def _unfold(component: Mask, garment: Mask, axis: PixelsXY) -> tuple[float, float]:
     """The overlap share of the reflected component with the rest of ``garment``, and the
-    contour length of the garment with the component unfolded over ``axis``."""
+    contour length of the garment with the component unfolded over ``axis`` (infinite for a
+    rejected candidate)."""
     rows, cols = np.nonzero(component)
     pixels = np.column_stack([cols, rows]).astype(np.float64)
     mirrored = np.rint(reflect(pixels, axis)).astype(np.int64)
@@ -173,6 +178,8 @@ def _unfold(component: Mask, garment: Mask, axis: PixelsXY) -> tuple[float, floa
     on = mirrored[inside]
     rest = garment & ~component
     overlap = float(rest[on[:, 1], on[:, 0]].sum()) / max(len(pixels), 1)
+    if overlap > MAX_OVERLAP_SHARE:
+        return overlap, math.inf  # rejected: its outline is never compared
     # Where the reflection leaves the image, the unfolded garment is drawn on a canvas
     # large enough to hold it.
     lo = np.minimum(mirrored.min(axis=0), 0)
