@@ -199,13 +199,13 @@ class SimArm(Arm):
         the vertex nearest the tool's axis (:func:`_one_per_layer`).
         """
         cid, body = self.world.cid, self.body
-        hooks, self.world.grasp_hooks = self.world.grasp_hooks, []
-        for hook in hooks:
-            hook()
         # What lies between the open fingers when they start to close is what they catch,
         # even if the cloth moves while they close.
         tcp = np.array(p.getLinkState(body, PANDA_TCP_LINK, computeForwardKinematics=True,
                                       physicsClientId=cid)[4])
+        hooks, self.world.grasp_hooks = self.world.grasp_hooks, []
+        kept = [hook for hook in hooks if not hook(tcp)]
+        self.world.grasp_hooks = kept + self.world.grasp_hooks
         radius = self.world.config.gripper_grasp_radius_m
         verts = [(cloth, self.world.cloth_vertices(cloth)) for cloth in self.world.cloths]
         verts_of = dict(verts)

@@ -378,24 +378,98 @@ def fold_with_arms(
 # -- the folded scenario ----------------------------------------------------------------------
 
 
+FoldPlan = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]
+"""One fold of a folded scene: axis point (2,) and direction (2,) world m, the moving vertices."""
+GRASP_REACH_M = 0.04
+"""A gripper closing this near (seen from above) a pinned top layer's vertex takes that layer:
+the fingers' 2.5 cm pinch radius and a margin."""
+
+
 @dataclass
 class FoldedTruth:
     """Ground truth of a folded garment, one entry per fold in the order they were made.
 
     ``axes``: (start (3,), end (3,)) world metres, the ends of each fold's crease, measured
-    on the folded cloth; ``top_layers``: (K,) vertex indices of each
-    fold's top layer; ``supports``: the pins holding each top layer at its thickness.
+    on the folded cloth; ``top_layers``: (K,) vertex indices of each fold's top layer;
+    ``supports``: the pins holding each top layer at its thickness; ``folds``: the folds as
+    laid out; ``spread``: (V, 3) the cloth as it lay spread before them; ``garment``: the
+    folded garment, in ``world``.
     """
 
     axes: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]
     top_layers: list[Indices]
     supports: list[LayerSupport]
     thickness_m: float
+    folds: list[FoldPlan]
+    spread: Points3
+    garment: SimGarment
+    world: SimWorld
 
     def release(self) -> None:
-        """Release every layer's pins (before the unfolding grasps a layer)."""
+        """Release every layer's pins."""
         for s in self.supports:
             s.release()
+
+    def grasped(self, tcp: npt.NDArray[np.float64]) -> bool:
+        """A gripper closes at ``tcp`` (3,) world m (a ``SimWorld.grasp_hooks`` hook): the
+        pinned top layers it reaches (:data:`GRASP_REACH_M`) are released, and their folds'
+        creases are no longer set. Returns whether no layer is left pinned (the hook is
+        spent).
+
+        The cloth was loaded in its folded shape (:func:`lay_out_folded`), so an unfolded
+        layer would be pulled back over its crease by its springs. A taken layer's cloth is
+        therefore loaded again with the rest shape of the garment folded by the other folds
+        only (:func:`folded_shape` of the spread cloth), at the place it lies now; the other
+        layers are pinned again. Not while a gripper holds the cloth (a reload would drop its
+        hold): the pulling hand closes before the holding one."""
+        if not self.world.connected:
+            self.release()
+            return True
+        verts = self.garment.vertices(self.world)
+        taken = [s for s in self.supports if s.active and float(np.min(np.linalg.norm(
+            verts[s.vertices, :2] - np.asarray(tcp)[:2], axis=1))) <= GRASP_REACH_M]
+        if not taken:
+            return not any(s.active for s in self.supports)
+        for support in taken:
+            support.release()
+        self._unset_creases(verts)
+        return not any(s.active for s in self.supports)
+
+    def _unset_creases(self, now: Points3) -> None:
+        """Load the cloth again with only the still pinned folds set (see :meth:`grasped`)."""
+        world, garment = self.world, self.garment
+        pinned = [k for k, s in enumerate(self.supports) if s.active]
+        for k in pinned:
+            self.supports[k].release()
+        if world.anchored(garment.body):  # a gripper holds it: keep the set creases
+            for k in pinned:
+                self._pin(k, now)
+            return
+        rest, _ = folded_shape(self.spread, garment.mesh.triangles,
+                               [self.folds[k] for k in pinned], self.thickness_m)
+        mesh = garment.mesh
+        path = write_obj(ClothMesh(vertices=rest, triangles=mesh.triangles, uv=mesh.uv,
+                                   landmarks=mesh.landmarks, boundary=mesh.boundary),
+                         world.asset_dir / f"{world.new_asset_name('unset')}.obj")
+        garment.body = world.reload_cloth(garment.body, path)
+        p.resetMeshData(garment.body, vertices=now.tolist(), physicsClientId=world.cid)
+        # Moved from its rest shape by up to a fold's width in no time, the cloth would fly
+        # through the table (measured: 4 cm below it in a second); held in place for a few
+        # steps, it forgets that jump.
+        hold = [world.anchor(garment.body, v, -1) for v in range(len(now))]
+        world.step(4)
+        for anchor in hold:
+            world.remove_anchor(anchor)
+        for k in pinned:
+            self._pin(k, now)
+        world.step(2)  # the renderer's copy of the mesh follows a step, not resetMeshData
+
+    def _pin(self, k: int, now: Points3) -> None:
+        world, garment = self.world, self.garment
+        moving = self.top_layers[k]
+        anchors = [world.anchor(garment.body, int(v), -1) for v in moving]
+        self.supports[k] = LayerSupport(world, garment.body, -1, anchors, moving.copy(),
+                                        np.full(len(moving), self.thickness_m))
 
 
 def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
@@ -557,7 +631,8 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
                                landmarks=mesh.landmarks, boundary=mesh.boundary),
                      world.asset_dir / f"{world.new_asset_name('folded')}.obj")
     garment.body = world.reload_cloth(garment.body, path, collision_margin_m=thickness)
-    truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness)
+    truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness,
+                        folds=list(plan), spread=verts, garment=garment, world=world)
     for _, _, moving in plan:
         anchors = [world.anchor(garment.body, int(v), -1) for v in moving]
         truth.supports.append(LayerSupport(world, garment.body, -1, anchors, moving.copy(),

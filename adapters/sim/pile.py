@@ -70,7 +70,7 @@ share the first garment's spring constants, and are no longer deterministic with
 process.
 
 Whoever lets a gripper take a garment from the heap must release the pins first: append
-:meth:`PileTruth.release` to ``world.grasp_hooks`` (``SimWorkspace.prepare``'s job).
+:meth:`PileTruth.grasped` to ``world.grasp_hooks`` (``SimWorkspace.prepare``'s job).
 """
 
 from __future__ import annotations
@@ -171,6 +171,12 @@ class PileTruth:
         for support in self.supports:
             support.release()
 
+    def grasped(self, tcp: npt.NDArray[np.float64]) -> bool:
+        """A gripper closes at ``tcp`` (3,) world m (a ``SimWorld.grasp_hooks`` hook): the
+        whole heap is released, and the hook is spent."""
+        self.release()
+        return True
+
 
 class _AloneWorld(SimWorld):
     """A world like the cell's (table height, thickness and friction, time step, cloth
@@ -201,7 +207,7 @@ def lay_out_pile(workspace: SimWorkspace, categories: Sequence[GarmentCategory],
 
     Appends a :class:`SimGarment` per garment to ``workspace.garments``, in drop order (the
     last one lies on top), and returns the pins as a :class:`PileTruth`: append its
-    ``release`` to ``world.grasp_hooks``. The same ``rng`` state gives bitwise the same heap,
+    ``grasped`` to ``world.grasp_hooks``. The same ``rng`` state gives bitwise the same heap,
     in one process or in two. Raises ``InvalidInput`` for a count outside 2–5, or if a
     garment blew up at every time step tried.
     """

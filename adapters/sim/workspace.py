@@ -145,15 +145,15 @@ class SimWorkspace(Workspace):
             from adapters.sim.folding import lay_out_folded
 
             self.folded = lay_out_folded(self, _one(categories, rng), rng, item=item)
-            # The layers' pins hold the top layer at the cloth's thickness; a grasp (the
-            # unfolding) must be free to lift it.
-            self.world.grasp_hooks.append(self.folded.release)
+            # The layers' pins hold each top layer at the cloth's thickness; a grasp of one
+            # (the unfolding) frees that one to be lifted.
+            self.world.grasp_hooks.append(self.folded.grasped)
         elif scenario is Scenario.PILE:
             from adapters.sim.pile import lay_out_pile
 
             self.pile = lay_out_pile(self, categories, rng)
             # The heap is pinned (see adapters/sim/pile.py); a grasp frees it.
-            self.world.grasp_hooks.append(self.pile.release)
+            self.world.grasp_hooks.append(self.pile.grasped)
         else:
             raise InvalidInput(f"the simulated cell cannot lay out {scenario.value!r}")
         for garment in self.garments:

@@ -17,6 +17,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 import pybullet_data
 
@@ -58,8 +59,10 @@ class SimWorld:
         self.let_go_hooks: list[Callable[[int], None]] = []
         self._assets: tempfile.TemporaryDirectory[str] | None = None
         self._asset_count = 0
-        # Run (and cleared) when a gripper closes: e.g. releasing a folded layer's pins.
-        self.grasp_hooks: list[Callable[[], None]] = []
+        # Run when a gripper closes, with its tool centre (3,) world m, before it catches
+        # anything: e.g. releasing the pins of the folded layer under it. A hook that
+        # returns True is spent and dropped.
+        self.grasp_hooks: list[Callable[[npt.NDArray[np.float64]], bool]] = []
         # Run at the end of every command (a motion, a gripper action, a layout), and every
         # ``tick_every_s`` of simulated time while stepping: the scene file's writer.
         self.command_hooks: list[Callable[[], None]] = []

@@ -112,7 +112,7 @@ def test_the_same_seed_gives_the_same_heap_and_images_in_one_process(heap):
         assert np.array_equal(heap.rgb, again.rgb)
         assert np.array_equal(heap.seg, again.seg)
         # A gripper closing runs the world's grasp hooks: the pins go, the heap is free.
-        again.cell.world.grasp_hooks.append(again.truth.release)
+        again.cell.world.grasp_hooks.append(again.truth.grasped)
         again.cell.arms["right"].close_gripper()
         assert not again.truth.pinned
         top = again.cell.workspace.garments[-1]
