@@ -159,7 +159,7 @@ def close_grasps(fold: Fold) -> bool:
 
 def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.0,
               peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False,
-              merge: bool = True) -> list[ArmFold]:
+              merge: bool = True, grasp_height_m: float = GRASP_HEIGHT_M) -> list[ArmFold]:
     """The arms' parts in ``fold`` (thesis §3.8, Fig. 3.10).
 
     ``surface_z``: the cloth's height (m) at each grasp point, from depth (NaN: unknown, the
@@ -170,7 +170,9 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     one arm at their middle, unless ``merge`` is False. A fold of folded layers
     (:attr:`Fold.layered`) ends :data:`CREASE_ALLOWANCE_M` short of its mirror image (at
     most a quarter of the grasp point's distance from the axis) and lifts and lays down
-    its layers straight, by :data:`LAYER_DROP_M`.
+    its layers straight, by :data:`LAYER_DROP_M`. ``grasp_height_m``: the tool centre above
+    the surface when the gripper closes (:data:`GRASP_HEIGHT_M`; an unfolding grasp slides
+    the fingertips between two layers, ``domain.planning.unfold_plans``).
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
@@ -195,7 +197,7 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         # Never past the axis: a grasp nearer it than that stays short of it.
         inset = min(inset, 0.5 * abs(offset))
         xy = g + inset * towards_axis
-        grasp = np.array([xy[0], xy[1], height + GRASP_HEIGHT_M])
+        grasp = np.array([xy[0], xy[1], height + grasp_height_m])
         axis_point = np.array([fold.start[0], fold.start[1], grasp[2]])
         peak = min(peak_height_m, PEAK_SHARE * abs(offset))
         path = gfold_waypoints(grasp, axis_point, np.append(direction, 0.0), peak,

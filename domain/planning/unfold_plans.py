@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from domain.errors import InvalidInput
+from domain.planning.fold_motion import ArmFold, arm_folds
 from domain.planning.fold_plans import Fold
 
 Mask = npt.NDArray[np.bool_]
@@ -31,6 +32,8 @@ GRASP_CANDIDATES = 8
 """Grasp points sampled along a top layer's inner boundary."""
 HOLD_CANDIDATES = 6
 """Holding points sampled over the bottom layer."""
+FINGERTIP_DEPTH_M = 0.03
+"""How far below the tool centre the gripper's fingertips reach (the Panda hand's)."""
 HOLD_CLEARANCE_M = 0.05
 """A holding point keeps this far from the top layer and from the garment's outline: the
 pressing fingers stay on the bottom layer, clear of the layer being pulled over them."""
@@ -112,3 +115,13 @@ def unfold_fold(grasp: Point, axis: npt.NDArray[np.float64]) -> Fold:
     if float(np.linalg.norm(b - a)) < 1e-6:
         raise InvalidInput("a folding axis needs two distinct ends")
     return Fold(name="unfold", grasps=(np.asarray(grasp, dtype=np.float64),), start=a, end=b)
+
+
+def unfold_parts(fold: Fold, delta_m: float, *, swap: bool = False) -> list[ArmFold]:
+    """The pulling arm's part in an unfolding ``fold`` (:func:`unfold_fold`): its grasp with
+    the fingertips between the two layers, half a layer's thickness ``delta_m`` (Δ of §5.4,
+    in metres) above the bottom one (the thesis's gripper slides under the top layer,
+    §5.6), then the g-fold back over the axis. ``swap``: the other arm pulls."""
+    if not delta_m > 0:
+        raise InvalidInput(f"a layer's thickness must be positive, not {delta_m} m")
+    return arm_folds(fold, [0.0], swap=swap, grasp_height_m=1.5 * delta_m + FINGERTIP_DEPTH_M)

@@ -14,6 +14,7 @@ from adapters.sim.cell import SimCell
 from adapters.sim.config import SimConfig
 from adapters.sim.workspace import _teleport_tool
 from domain.garments import GarmentCategory
+from domain.planning.unfold_plans import FINGERTIP_DEPTH_M, unfold_fold, unfold_parts
 
 
 @pytest.fixture
@@ -34,8 +35,12 @@ def test_fingers_between_the_layers_take_the_top_layer_and_free_its_pins_alone(s
     normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
     far = first[int(np.argmax(np.abs((verts[first, :2] - point) @ normal)))]
     x, y, _ = verts[far]
-    # The tool centre so high that the fingertips end between the layers (Δ and 2Δ up).
-    assert _teleport_tool(sim.world, "right", (x, y, 1.5 * truth.thickness_m + PINCH_DEPTH_M))
+    # The tool centre where the unfolding puts it: the fingertips between the layers (Δ and
+    # 2Δ up), the simulated fingers as long as the planner takes them to be.
+    assert PINCH_DEPTH_M == FINGERTIP_DEPTH_M
+    fold = unfold_fold(np.array([x, y]), np.stack([point, point + direction]))
+    (part,) = unfold_parts(fold, truth.thickness_m)
+    assert _teleport_tool(sim.world, "right", (x, y, float(part.grasp[2])))
     assert sim.arms["right"].close_gripper().holding
     held = {v for _, _, v in sim.world._arm_anchors.values()}
     assert held, "nothing caught"

@@ -9,10 +9,12 @@ import pytest
 from domain.errors import InvalidInput
 from domain.planning.fold_motion import arm_folds
 from domain.planning.unfold_plans import (
+    FINGERTIP_DEPTH_M,
     grasp_candidates,
     hold_candidates,
     inner_boundary,
     unfold_fold,
+    unfold_parts,
 )
 
 AXIS = np.array([[249.0, 40.0], [249.0, 159.0]])  # the fold's edge, on the garment's outline
@@ -89,3 +91,15 @@ def test_the_unfolding_path_carries_the_grasp_over_the_axis_to_its_mirror_image(
 def test_an_axis_without_length_is_refused():
     with pytest.raises(InvalidInput):
         unfold_fold(np.array([0.1, 0.0]), np.array([[0.25, 0.0], [0.25, 0.0]]))
+
+
+def test_the_pulling_grasp_slides_the_fingertips_between_the_layers():
+    fold = unfold_fold(np.array([0.10, 0.0]), np.array([[0.25, -0.2], [0.25, 0.2]]))
+    delta = 0.003
+    (part,) = unfold_parts(fold, delta)
+    tips = part.grasp[2] - FINGERTIP_DEPTH_M
+    assert delta < tips < 2 * delta
+    (other,) = unfold_parts(fold, delta, swap=True)
+    assert other.arm != part.arm  # either arm may pull (§5.6: the thesis had one gripper)
+    with pytest.raises(InvalidInput):
+        unfold_parts(fold, 0.0)
