@@ -18,13 +18,11 @@ import numpy as np
 import numpy.typing as npt
 
 from domain.errors import InvalidInput
+from domain.perception.contour import Mask
+from domain.perception.folding_axis import PixelsXY
 from domain.planning.fold_motion import ArmFold, arm_folds
 from domain.planning.fold_plans import Fold
 
-Mask = npt.NDArray[np.bool_]
-"""(H, W) bool."""
-PixelsXY = npt.NDArray[np.float64]
-"""(N, 2) image pixels (x, y)."""
 Point = npt.NDArray[np.float64]
 """(2,) world metres on the table."""
 
