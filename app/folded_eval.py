@@ -26,8 +26,8 @@ from app.perception_files import read_json, read_mask, read_rgb
 from domain.errors import InvalidInput, PerceptionFailed, UnreadableFile
 from domain.perception.background import BackgroundModel
 from domain.perception.folded_layers import DEFAULT_FX, FoldedLayers, perceive_folded
+from domain.perception.folding_axis import inner_boundary
 from domain.perception.height_map import DepthMm, depth_from_png
-from domain.planning.unfold_plans import inner_boundary
 
 MIN_TOP_IOU = 0.7
 MAX_AXIS_DEG = 10.0

@@ -30,7 +30,6 @@ import numpy as np
 import numpy.typing as npt
 
 from adapters.sim.garment import SimGarment
-from adapters.sim.meshing import ClothMesh, write_obj
 from adapters.sim.world import SimWorld
 
 SETTLE_STEPS = 48
@@ -57,10 +56,5 @@ def set_creases(world: SimWorld, garment: SimGarment) -> bool:
     verts = garment.vertices(world)
     if not lies_flat(verts) or world.anchored(garment.body):
         return False
-    mesh = garment.mesh
-    now = ClothMesh(vertices=verts, triangles=mesh.triangles, uv=mesh.uv,
-                    landmarks=mesh.landmarks, boundary=mesh.boundary)
-    # A fresh name: PyBullet caches a loaded mesh by its path.
-    path = write_obj(now, world.asset_dir / f"{world.new_asset_name('set')}.obj")
-    garment.body = world.reload_cloth(garment.body, path)
+    garment.reload(world, verts, "set")
     return True

@@ -66,7 +66,6 @@ from adapters.sim.arm_group import execute_together
 from adapters.sim.barycentric import cover
 from adapters.sim.garment import SimGarment
 from adapters.sim.ground_truth import project
-from adapters.sim.meshing import ClothMesh, write_obj
 from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import InvalidInput, PlanningFailed
 from domain.frames import RgbdFrame
@@ -91,6 +90,8 @@ Indices = npt.NDArray[np.int64]
 """(K,) vertex indices of a cloth's simulation mesh."""
 Mask = npt.NDArray[np.bool_]
 """(H, W) bool."""
+FoldPlan = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]
+"""One fold of a folded scene: axis point (2,) and direction (2,) world m, the moving vertices."""
 
 CLOTH_THICKNESS_M = {
     # A terry towel is 3–5 mm thick; the other garments are two layers of fabric sewn
@@ -378,8 +379,6 @@ def fold_with_arms(
 # -- the folded scenario ----------------------------------------------------------------------
 
 
-FoldPlan = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]
-"""One fold of a folded scene: axis point (2,) and direction (2,) world m, the moving vertices."""
 GRASP_REACH_M = 0.04
 """A gripper closing this near (seen from above) a pinned top layer's vertex takes that layer:
 the fingers' 2.5 cm pinch radius and a margin."""
@@ -443,15 +442,11 @@ class FoldedTruth:
             self.supports[k].release()
         if world.anchored(garment.body):  # a gripper holds it: keep the set creases
             for k in pinned:
-                self._pin(k, now)
+                self._pin(k)
             return
         rest, _ = folded_shape(self.spread, garment.mesh.triangles,
                                [self.folds[k] for k in pinned], self.thickness_m)
-        mesh = garment.mesh
-        path = write_obj(ClothMesh(vertices=rest, triangles=mesh.triangles, uv=mesh.uv,
-                                   landmarks=mesh.landmarks, boundary=mesh.boundary),
-                         world.asset_dir / f"{world.new_asset_name('unset')}.obj")
-        garment.body = world.reload_cloth(garment.body, path)
+        garment.reload(world, rest, "unset")
         p.resetMeshData(garment.body, vertices=now.tolist(), physicsClientId=world.cid)
         # Moved from its rest shape by up to a fold's width in no time, the cloth would fly
         # through the table (measured: 4 cm below it in a second); held in place for a few
@@ -461,15 +456,21 @@ class FoldedTruth:
         for anchor in hold:
             world.remove_anchor(anchor)
         for k in pinned:
-            self._pin(k, now)
+            self._pin(k)
         world.step(2)  # the renderer's copy of the mesh follows a step, not resetMeshData
 
-    def _pin(self, k: int, now: Points3) -> None:
-        world, garment = self.world, self.garment
-        moving = self.top_layers[k]
-        anchors = [world.anchor(garment.body, int(v), -1) for v in moving]
-        self.supports[k] = LayerSupport(world, garment.body, -1, anchors, moving.copy(),
-                                        np.full(len(moving), self.thickness_m))
+    def _pin(self, k: int) -> None:
+        self.supports[k] = _pin_layer(self.world, self.garment, self.top_layers[k],
+                                      self.thickness_m)
+
+
+def _pin_layer(world: SimWorld, garment: SimGarment, layer: Indices, thickness_m: float
+               ) -> LayerSupport:
+    """Pin every vertex of a top ``layer`` to the world where it lies (at ``thickness_m``
+    over the layer below)."""
+    anchors = [world.anchor(garment.body, int(v), -1) for v in layer]
+    return LayerSupport(world, garment.body, -1, anchors, layer.copy(),
+                        np.full(len(layer), thickness_m))
 
 
 def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
@@ -484,8 +485,7 @@ def _raster(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
 
 
 def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
-                  rng: np.random.Generator, folds: int, tries: int = 50
-                  ) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]]:
+                  rng: np.random.Generator, folds: int, tries: int = 50) -> list[FoldPlan]:
     """Random fold axes (point (2,), direction (2,), moving vertices) over the flat garment
     ``xy`` (V, 2): across its long dimension (its short one if that fails), from opposite ends
     for two folds, tilted by up to 20°, each cutting off 12–30 % of its length. Accepted when
@@ -505,7 +505,7 @@ def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer
         extent = (xy - centre) @ across
         lo_m, hi_m = float(extent.min()), float(extent.max())
         length = hi_m - lo_m
-        chosen: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], Indices]] = []
+        chosen: list[FoldPlan] = []
         coverage: list[Mask] = []
         for k in range(folds):
             end = (first_end + k) % 2  # 0: the -across end, 1: the +across end
@@ -541,9 +541,8 @@ width against the axis."""
 
 
 def folded_shape(vertices: Points3, triangles: npt.NDArray[np.integer],
-                 folds: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
-                                       Indices]],
-                 thickness_m: float) -> tuple[Points3, list[Indices]]:
+                 folds: Sequence[FoldPlan], thickness_m: float
+                 ) -> tuple[Points3, list[Indices]]:
     """The cloth ``vertices`` (V, 3) world metres, lying spread on the table (z = 0), folded
     over each of ``folds`` (axis point (2,), axis direction (2,), the moving vertices (K,))
     the way a folded garment lies (thesis Fig. 5.1): the moving part mirrored across the
@@ -626,17 +625,11 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
     else:
         plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
     shape, on_axis = folded_shape(verts, garment.mesh.triangles, plan, thickness)
-    mesh = garment.mesh
-    path = write_obj(ClothMesh(vertices=shape, triangles=mesh.triangles, uv=mesh.uv,
-                               landmarks=mesh.landmarks, boundary=mesh.boundary),
-                     world.asset_dir / f"{world.new_asset_name('folded')}.obj")
-    garment.body = world.reload_cloth(garment.body, path, collision_margin_m=thickness)
+    garment.reload(world, shape, "folded", collision_margin_m=thickness)
     truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness,
                         folds=list(plan), spread=verts, garment=garment, world=world)
     for _, _, moving in plan:
-        anchors = [world.anchor(garment.body, int(v), -1) for v in moving]
-        truth.supports.append(LayerSupport(world, garment.body, -1, anchors, moving.copy(),
-                                           np.full(len(moving), thickness)))
+        truth.supports.append(_pin_layer(world, garment, moving, thickness))
         truth.top_layers.append(moving)
     world.step(workspace.settle_steps // 4)
     now = garment.vertices(world)
@@ -648,11 +641,9 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
 def _axis_ends(vertices: Points3, on_axis: Indices, direction: npt.NDArray[np.float64]
                ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The two ends (3,) world metres of a fold's axis: of the vertices of its crease's strip
-    (``on_axis``, pressed against the axis), the furthest along ``direction`` (2,) either
-    way, as they lie now
-    (thesis §5.7 annotates the axis on "the outer side of the garment boundary")."""
-    if on_axis.size == 0:
-        raise InvalidInput("the fold axis does not cross the garment")
+    (``on_axis``, pressed against the axis; never empty), the furthest along ``direction``
+    (2,) either way, as they lie now (thesis §5.7 annotates the axis on "the outer side of
+    the garment boundary")."""
     along = vertices[on_axis, :2] @ horizontal_unit(np.append(direction, 0.0))[:2]
     return vertices[on_axis[np.argmin(along)]], vertices[on_axis[np.argmax(along)]]
 

@@ -62,6 +62,18 @@ class SimGarment:
         verts = self.vertices(world)
         return {name: verts[i] for name, i in self.mesh.landmarks.items()}
 
+    def reload(self, world: SimWorld, vertices: Points3, stem: str, *,
+               collision_margin_m: float | None = None) -> None:
+        """Load the cloth again (``SimWorld.reload_cloth``) in the shape ``vertices`` (V, 3)
+        world metres, which becomes its springs' rest shape; ``body`` is then the new one.
+        ``stem``: the asset's name; ``collision_margin_m``: a new margin, else the old."""
+        mesh = self.mesh
+        shaped = ClothMesh(vertices=vertices, triangles=mesh.triangles, uv=mesh.uv,
+                           landmarks=mesh.landmarks, boundary=mesh.boundary)
+        # A fresh name: PyBullet caches a loaded mesh by its path.
+        path = write_obj(shaped, world.asset_dir / f"{world.new_asset_name(stem)}.obj")
+        self.body = world.reload_cloth(self.body, path, collision_margin_m=collision_margin_m)
+
 
 def spawn_garment(
     world: SimWorld,

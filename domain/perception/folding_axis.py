@@ -67,6 +67,16 @@ class AxisChoice:
     """(2, 2) the chosen axis's ends; None when every candidate overlaps the garment."""
 
 
+def inner_boundary(top: Mask, garment: Mask) -> Mask:
+    """The pixels of the top layer ``top`` next to the bottom layer (the garment's other
+    pixels, ``garment`` & ~``top``), 8-connected: the edge of the folded layer that lies on
+    the garment, not the garment's outline (Fig. 5.9a's black dots lie on it)."""
+    below = (garment & ~top).astype(np.uint8)
+    near = cv2.dilate(below, np.ones((3, 3), np.uint8)).astype(bool)
+    out: Mask = top & near
+    return out
+
+
 def top_components(top: Mask) -> list[Mask]:
     """The 8-connected components of the top layer (§5.5: one per fold), largest first."""
     count, labels, stats, _ = cv2.connectedComponentsWithStats(top.astype(np.uint8),

@@ -112,12 +112,18 @@ def estimate_layer_heights(heights: Heights, *, max_iterations: int = MAX_ITERAT
     return max(fits, key=lambda fit: _weighted_log_likelihood(values, w, fit))
 
 
+def _log_joint(h: Heights, delta: float, sigma: float, pi_t: float
+               ) -> tuple[Heights, Heights]:
+    """log π_T N(h; 2Δ, σ²) and log π_B N(h; Δ, σ²) per height (eqs. 5.10–5.13), in logs: a
+    height many σ from both means underflows otherwise."""
+    log_t = np.log(max(pi_t, 1e-300)) + _log_normal(h, 2.0 * delta, sigma)
+    log_b = np.log(max(1.0 - pi_t, 1e-300)) + _log_normal(h, delta, sigma)
+    return log_t, log_b
+
+
 def _weighted_log_likelihood(h: Heights, w: Heights, layers: LayerHeights) -> float:
     """Σ w log p(h | θ) of eq. 5.10 over distinct heights ``h`` (N,) mm, weights ``w`` (N,)."""
-    log_t = np.log(max(layers.pi_top, 1e-300)) + _log_normal(h, layers.mu_top_mm,
-                                                             layers.sigma_mm)
-    log_b = np.log(max(layers.pi_bottom, 1e-300)) + _log_normal(h, layers.mu_bottom_mm,
-                                                                layers.sigma_mm)
+    log_t, log_b = _log_joint(h, layers.delta_mm, layers.sigma_mm, layers.pi_top)
     return float(np.sum(w * np.logaddexp(log_t, log_b)))
 
 
@@ -128,9 +134,7 @@ def _em(h: Heights, w: Heights, delta: float, pi_t: float, sigma: float,
     pi_b = 1.0 - pi_t
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
-        # E step (eq. 5.13), in logs: a height many σ from both means underflows otherwise.
-        log_t = np.log(max(pi_t, 1e-300)) + _log_normal(h, 2.0 * delta, sigma)
-        log_b = np.log(max(pi_b, 1e-300)) + _log_normal(h, delta, sigma)
+        log_t, log_b = _log_joint(h, delta, sigma, pi_t)  # the E step (eq. 5.13)
         top = np.exp(log_t - np.logaddexp(log_t, log_b))
         bottom = 1.0 - top
         # M step: Δ (eq. 5.14), σ² (eq. 5.15), π (eq. 5.16), each sum over the pixels.

@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from domain.errors import InvalidInput
 from domain.perception.contour import Mask
-from domain.perception.folding_axis import PixelsXY
+from domain.perception.folding_axis import PixelsXY, inner_boundary
 from domain.planning.fold_motion import ArmFold, arm_folds
 from domain.planning.fold_plans import Fold
 
@@ -35,16 +35,6 @@ FINGERTIP_DEPTH_M = 0.03
 HOLD_CLEARANCE_M = 0.05
 """A holding point keeps this far from the top layer and from the garment's outline: the
 pressing fingers stay on the bottom layer, clear of the layer being pulled over them."""
-
-
-def inner_boundary(top: Mask, garment: Mask) -> Mask:
-    """The pixels of the top layer ``top`` next to the bottom layer (the garment's other
-    pixels, ``garment`` & ~``top``), 8-connected: the edge of the folded layer that lies on
-    the garment, not the garment's outline (Fig. 5.9a's black dots lie on it)."""
-    below = (garment & ~top).astype(np.uint8)
-    near = cv2.dilate(below, np.ones((3, 3), np.uint8)).astype(bool)
-    out: Mask = top & near
-    return out
 
 
 def _axis_distance(px: PixelsXY, axis_px: PixelsXY) -> npt.NDArray[np.float64]:

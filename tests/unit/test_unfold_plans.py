@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from domain.errors import InvalidInput
+from domain.perception.folding_axis import inner_boundary
 from domain.planning.fold_motion import arm_folds
 from domain.planning.unfold_plans import (
     FINGERTIP_DEPTH_M,
     grasp_candidates,
     hold_candidates,
-    inner_boundary,
     unfold_fold,
     unfold_parts,
 )
