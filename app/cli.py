@@ -446,8 +446,8 @@ def _items_dataset(settings: Settings, scenario: str, out: Path, items: int, per
 
 @eval_cli.command("jobs")
 def eval_jobs(
-    scenario: Annotated[str, typer.Option(help="The scenario of every job (spread).")]
-    = "spread",
+    scenario: Annotated[str, typer.Option(
+        help="The scenario of every job: spread, or folded (unfold, then fold).")] = "spread",
     count: Annotated[int, typer.Option(help="How many jobs.")] = 40,
     seed: Annotated[int, typer.Option(help="Job i uses seed S + i.")] = 0,
     categories: Annotated[str | None, typer.Option(
@@ -464,7 +464,7 @@ def eval_jobs(
     config: ConfigOpt = None,
 ) -> None:
     """Whole jobs on the simulated cell, in-process, scored from its ground truth (the
-    analogue of thesis Table 4.2)."""
+    analogue of thesis Table 4.2; for folded jobs, Table 5.2's unfolding first)."""
     from rich.progress import Progress
 
     from app.job_eval import EvalReport, run_jobs

@@ -25,6 +25,7 @@ import numpy.typing as npt
 from rich.table import Table
 
 from adapters.sim.cell import SimCell
+from adapters.sim.folding import FoldedTruth
 from adapters.storage.artifacts import FileArtifactStore
 from adapters.storage.engine import make_engine
 from adapters.storage.migrate import upgrade
@@ -33,10 +34,11 @@ from adapters.system_clock import SystemClock
 from app.bootstrap import build_registry, sim_cell, stage_settings
 from app.settings import Settings
 from app.silhouette_score import Alignment, aligned_iou, silhouette_iou
+from app.unfold_score import FOLDED_OVERLAP, layers_folded
 from app.worker import InProcessLink
 from domain.errors import FoldcellError, InvalidInput
 from domain.garments import LANDMARKS, GarmentCategory
-from domain.jobs import EventType, JobStatus, Scenario, Stage
+from domain.jobs import EventType, JobStatus, Scenario, Stage, StageRecord, StageStatus
 from domain.perception.folded_model import fold_polygon
 from domain.planning.fold_plans import fold_count, fold_options
 from domain.planning.gfold import signed_distance
@@ -102,10 +104,23 @@ class JobScore:
     """How far that move shifted the package's centroid."""
     turn_deg: float | None = None
     """How far it turned the package."""
+    unfold: str | None = None
+    """A ``folded`` job's unfolding (Table 5.2): ``unfolded``, or why not (``detection``,
+    ``planning``, ``execution``); None for the other scenarios."""
+    unfoldings: int = 0
+    """The layers the unfold stage pulled back."""
+    still_folded: list[float] = field(default_factory=list)
+    """Each true top layer's share still lying over the garment after the unfold stage
+    (:func:`~app.unfold_score.layers_folded`)."""
 
     @property
     def success(self) -> bool:
         return self.status == "done" and self.iou is not None and self.iou >= SUCCESS_IOU
+
+    @property
+    def unfolded(self) -> bool:
+        """Whether a ``folded`` job's garment was laid out spread (Table 5.2's success)."""
+        return self.unfold == "unfolded"
 
     def to_json(self) -> dict[str, Any]:
         return {"index": self.index, "seed": self.seed, "category": self.category,
@@ -119,7 +134,9 @@ class JobScore:
                 "fold_ious": [None if v is None else round(v, 3) for v in self.fold_ious],
                 "aligned_iou": None if self.aligned_iou is None else round(self.aligned_iou, 3),
                 "drift_m": None if self.drift_m is None else round(self.drift_m, 4),
-                "turn_deg": None if self.turn_deg is None else round(self.turn_deg, 1)}
+                "turn_deg": None if self.turn_deg is None else round(self.turn_deg, 1),
+                "unfold": self.unfold, "unfoldings": self.unfoldings,
+                "still_folded": [round(v, 3) for v in self.still_folded]}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> JobScore:
@@ -132,7 +149,9 @@ class JobScore:
                    attempts=list(data.get("attempts", [])),
                    fold_ious=list(data.get("fold_ious", [])),
                    aligned_iou=data.get("aligned_iou"), drift_m=data.get("drift_m"),
-                   turn_deg=data.get("turn_deg"))
+                   turn_deg=data.get("turn_deg"), unfold=data.get("unfold"),
+                   unfoldings=int(data.get("unfoldings", 0)),
+                   still_folded=list(data.get("still_folded", [])))
 
 
 @dataclass
@@ -153,10 +172,23 @@ class EvalReport:
             return {"success": sum(j.success for j in jobs), "total": len(jobs),
                     "failures": dict(sorted(failures.items()))}
 
+        def unfolding(jobs: Sequence[JobScore]) -> dict[str, Any]:
+            causes = Counter(j.unfold for j in jobs if j.unfold and not j.unfolded)
+            return {"success": sum(j.unfolded for j in jobs), "total": len(jobs),
+                    "failures": dict(sorted(causes.items()))}
+
         per = {c: tally(js) for c, js in self.by_category().items()}
         wall = [j.wall_s for j in self.jobs]
         perception = [j.perception_s for j in self.jobs]
+        folded = [j for j in self.jobs if j.unfold is not None]
+        extra: dict[str, Any] = {}
+        if folded:
+            extra["unfolding"] = {
+                "categories": {c: unfolding([j for j in js if j.unfold is not None])
+                               for c, js in self.by_category().items()},
+                "overall": unfolding(folded)}
         return {
+            **extra,
             "categories": per,
             "overall": tally(self.jobs),
             "mean_wall_s": round(float(np.mean(wall)), 2) if wall else None,
@@ -203,9 +235,14 @@ class FoldScorer(EventNotifier):
 
     def reset(self) -> None:
         self.ious = {}
+        self.still_folded: list[float] | None = None
 
     def notify(self, job_id: str | None) -> None:
-        if job_id is None or self.workspace.start is None:
+        if job_id is None:
+            return
+        if self.workspace.folded is not None:
+            self._after_unfold(job_id)
+        if self.workspace.start is None:
             return
         try:
             record = self.repo.get(job_id).stages.get(Stage.FOLD)
@@ -218,6 +255,25 @@ class FoldScorer(EventNotifier):
         except FoldcellError:  # a notifier never raises: the fold just goes unscored
             return
 
+    def _after_unfold(self, job_id: str) -> None:
+        """A ``folded`` job past its unfold stage: score the unfolding from the true top
+        layers, and take the garment as the fold stage finds it for the folds' ideal."""
+        try:
+            status = self.repo.get(job_id).status
+        except FoldcellError:
+            return
+        if status not in (JobStatus.SPREAD, JobStatus.FOLD) or self.still_folded is not None:
+            if status is JobStatus.FOLD and self.workspace.start is None:
+                self.workspace.start = garment_start(self.sim)
+            return
+        truth = self.workspace.folded
+        assert truth is not None
+        garment = self.sim.workspace.garments[0]
+        self.still_folded = layers_folded(garment.vertices(self.sim.world),
+                                          garment.mesh.triangles, truth.top_layers)
+        if status is JobStatus.FOLD:
+            self.workspace.start = garment_start(self.sim)
+
     def per_fold(self) -> list[float | None]:
         """The IoU after folds 1, 2, ... up to the last one scored."""
         return [self.ious.get(k) for k in range(1, max(self.ious, default=0) + 1)]
@@ -229,10 +285,14 @@ class RecordingWorkspace(Workspace):
     def __init__(self, sim: SimCell) -> None:
         self.sim = sim
         self.start: GarmentStart | None = None
+        self.folded: FoldedTruth | None = None
 
     def prepare(self, scenario: Scenario, garments: Sequence[str], seed: int | None) -> None:
         self.sim.workspace.prepare(scenario, garments, seed)
-        self.start = garment_start(self.sim)
+        # A folded garment is scored for its folds as the fold stage finds it, unfolded
+        # (FoldScorer); its layers, as laid out.
+        self.folded = self.sim.workspace.folded if scenario is Scenario.FOLDED else None
+        self.start = None if self.folded is not None else garment_start(self.sim)
 
     def reset(self) -> None:
         self.sim.workspace.reset()
@@ -355,20 +415,26 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                 runner.run(job.id)
                 wall = time.perf_counter() - t0
                 job = repo.get(job.id)
-                record = job.stages[Stage.FOLD]
+                record = job.stages.get(Stage.FOLD)
                 attempts = [e.data for e in repo.events_after(job.id, 0, 1000)
                             if e.type is EventType.STAGE and e.data.get("outcome_code")]
-                m = record.measurements
+                m = record.measurements if record is not None else {}
                 result = JobScore(
                     index=i, seed=seed + i, category=category.value,
                     status=job.status.value, code=job.failure_code,
-                    message=job.failure_message or record.message or "", wall_s=wall,
-                    perception_s=(float(m.get("perception_s", 0.0))
-                                  + float(m.get("planning_s", 0.0))),
+                    message=job.failure_message or (record.message if record else "") or "",
+                    wall_s=wall,
+                    # Every stage's reasoning: a folded job's unfolding looks and plans too.
+                    perception_s=sum(float(r.measurements.get("perception_s", 0.0))
+                                     + float(r.measurements.get("planning_s", 0.0))
+                                     for r in job.stages.values()),
                     folds=int(m.get("folds", 0)),
                     attempts=[f"{a['outcome_code']}: {a['message']}" for a in attempts],
                     fold_ious=scorer.per_fold())
-                if workspace.start is not None and job.status is JobStatus.DONE:
+                if workspace.folded is not None:
+                    _score_unfolding(result, job.stages.get(Stage.UNFOLD), scorer)
+                if (workspace.start is not None and job.status is JobStatus.DONE
+                        and record is not None):
                     try:
                         made = record.progress.get("stage", {}).get("options", [])
                         result.iou, result.landmark_error_m, moved = final_score(
@@ -377,7 +443,9 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                             moved.iou, moved.shift_m, moved.turn_deg)
                     except FoldcellError as exc:
                         result.message = f"not scored: {exc.message}"
-                if not result.success:
+                if not result.success and result.unfold not in (None, "unfolded"):
+                    result.cause = f"unfold ({result.unfold})"
+                elif not result.success:
                     slipped = (job.status is JobStatus.DONE
                                or "did not take effect" in result.message)
                     result.cause = "slip" if slipped else CAUSES.get(result.code or "",
@@ -388,10 +456,27 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
                         f.write(json.dumps(result.to_json()) + "\n")
                 on_job(result)
                 workspace.start = None
+                workspace.folded = None
         finally:
             sim.close()
             engine.dispose()
     return report
+
+
+def _score_unfolding(result: JobScore, record: StageRecord | None,
+                     scorer: FoldScorer) -> None:
+    """A ``folded`` job's unfolding: laid out spread when the unfold stage succeeded and
+    no true top layer still lies folded; else the stage's failure cause, or ``detection``
+    where it saw no fold left that the ground truth has."""
+    m = record.measurements if record is not None else {}
+    result.unfoldings = int(m.get("unfoldings", 0))
+    result.still_folded = list(scorer.still_folded or [])
+    if record is None or record.status is not StageStatus.DONE:
+        result.unfold = str(m.get("cause", "execution"))
+    elif any(v > FOLDED_OVERLAP for v in result.still_folded):
+        result.unfold = "detection"
+    else:
+        result.unfold = "unfolded"
 
 
 def tables(report: EvalReport) -> list[Table]:
@@ -437,4 +522,15 @@ def tables(report: EvalReport) -> list[Table]:
     share = data["perception_share"]
     timing.add_row(f"{data['mean_wall_s']:.1f}" if data["mean_wall_s"] is not None else "-",
                    f"{100 * share:.1f} %" if share is not None else "-")
-    return [per, causes, *([by_fold] if most else []), timing]
+    unfolding = []
+    if "unfolding" in data:
+        t = Table(title="unfolding (thesis Table 5.2)")
+        for col in ("category", "success", "detection", "planning", "execution"):
+            t.add_column(col)
+        rows = [*data["unfolding"]["categories"].items(), ("all", data["unfolding"]["overall"])]
+        for cat, tally in rows:
+            f = tally["failures"]
+            t.add_row(cat, f"{tally['success']} / {tally['total']}",
+                      *(str(f.get(k, 0)) for k in ("detection", "planning", "execution")))
+        unfolding.append(t)
+    return [*unfolding, per, causes, *([by_fold] if most else []), timing]

@@ -47,10 +47,18 @@ class StageRegistry:
 
     def __init__(self) -> None:
         self._factories: dict[Stage, HandlerFactory] = {}
+        self._scenarios: dict[Stage, frozenset[Scenario] | None] = {}
 
-    def register(self, stage: Stage, factory: HandlerFactory) -> None:
-        """Make ``factory`` build the handler of ``stage``; a later registration wins."""
+    def register(self, stage: Stage, factory: HandlerFactory, *,
+                 scenarios: Iterable[Scenario] | None = None) -> None:
+        """Make ``factory`` build the handler of ``stage``; a later registration wins.
+
+        ``scenarios``: the scenarios whose jobs the handler serves, when not every one: the
+        unfold stage unfolds a garment folded on the table, which a ``hanging`` job's
+        classified garment is not (thesis §4.3 unfolds it in the air, not built yet), so a
+        ``hanging`` job stays unavailable with it registered."""
         self._factories[stage] = factory
+        self._scenarios[stage] = None if scenarios is None else frozenset(scenarios)
 
     def handler(self, stage: Stage) -> StageHandler:
         """A fresh handler for ``stage``; raises ``KeyError`` if none is registered."""
@@ -61,8 +69,10 @@ class StageRegistry:
         return stage in self._factories
 
     def missing(self, scenario: Scenario) -> list[Stage]:
-        """The stages of ``scenario`` that have no handler yet, in pipeline order."""
-        return [s for s in scenario_stages(scenario) if s not in self._factories]
+        """The stages of ``scenario`` that have no handler for its jobs yet, in pipeline
+        order."""
+        return [s for s in scenario_stages(scenario) if s not in self._factories
+                or scenario not in (self._scenarios[s] or {scenario})]
 
     def load(self, module_names: Iterable[str]) -> None:
         """Import each module and call its ``register(self)``."""

@@ -20,8 +20,15 @@ import numpy.typing as npt
 from domain.errors import InvalidInput
 from domain.perception.contour import Mask
 from domain.perception.folding_axis import PixelsXY, inner_boundary
-from domain.planning.fold_motion import ArmFold, arm_folds
+from domain.planning.fold_motion import (
+    GRASP_HEIGHT_M,
+    ORIENTATIONS,
+    TILTS_RAD,
+    ArmFold,
+    arm_folds,
+)
 from domain.planning.fold_plans import Fold
+from domain.planning.gfold import approach_orientations, tilted
 
 Point = npt.NDArray[np.float64]
 """(2,) world metres on the table."""
@@ -113,3 +120,18 @@ def unfold_parts(fold: Fold, delta_m: float, *, swap: bool = False) -> list[ArmF
     if not delta_m > 0:
         raise InvalidInput(f"a layer's thickness must be positive, not {delta_m} m")
     return arm_folds(fold, [0.0], swap=swap, grasp_height_m=1.5 * delta_m + FINGERTIP_DEPTH_M)
+
+
+def hold_part(arm: str, point: Point, delta_m: float) -> ArmFold:
+    """The holding arm's part in an unfolding: down onto the bottom layer at ``point`` (2,)
+    world metres, whose surface stands ``delta_m`` (Δ) above the table, closed there for the
+    whole pull (its path is that one pose), then up (thesis §5.6: the other arm "holds the
+    bottom layer" so the pull does not drag the garment along). Its orientations are the
+    fold stage's: several yaws, each straight down, then leaning either way."""
+    if not delta_m > 0:
+        raise InvalidInput(f"a layer's thickness must be positive, not {delta_m} m")
+    x, y = (float(v) for v in np.asarray(point, dtype=np.float64))
+    grasp = np.array([x, y, delta_m + GRASP_HEIGHT_M])
+    orientations = tuple(tilted(q, t) for t in TILTS_RAD
+                         for q in approach_orientations(ORIENTATIONS))
+    return ArmFold(arm, grasp, grasp[None, :].copy(), orientations)

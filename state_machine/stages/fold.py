@@ -24,13 +24,12 @@ an arm that cannot get back to rest, which would hide the garment from the camer
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import itertools
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,9 +44,7 @@ from domain.errors import (
     PlanningFailed,
 )
 from domain.frames import RgbdFrame
-from domain.geometry import Pose
 from domain.jobs import Measurement, Stage
-from domain.motion import Trajectory
 from domain.outcomes import StageOutcome
 from domain.perception.contour import Contour, garment_contour
 from domain.perception.fold_check import fold_took_effect, folded_silhouette
@@ -57,10 +54,22 @@ from domain.perception.polygon_model import PolygonalModel
 from domain.perception.projection import heights_at, pixels_to_table, world_to_pixels
 from domain.perception.segmentation import segment
 from domain.perception.spread_pose import ModelFit, SpreadPerception, fit_contour, fit_models
-from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold, arm_folds, close_grasps
+from domain.planning.fold_motion import arm_folds, close_grasps
 from domain.planning.fold_plans import Fold, fold_count, fold_options
 from state_machine.context import StageContext
 from state_machine.registry import StageRegistry
+from state_machine.stages.arm_moves import (
+    ArmNotAtRest,
+    Motion,
+    Timer,
+    make_safe,
+    move,
+    plan_part,
+    plan_parts,
+    record_rest,
+    to_rest,
+    together,
+)
 
 CAMERA = "top"
 LAYER_LIFT_M = 0.005
@@ -72,80 +81,9 @@ MAX_VERTEX_OFFSET_M = 0.10
 distance of where the fold should have put it (the restricted matching of §4.5); a fold
 that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
 grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
-PAIRED_ORIENTATIONS = 3
-"""Of the first arm's orientations that plan, how many are paired with each of the second
-arm's before the next arm assignment or fold is tried."""
-SAFE_HEIGHT_M = 0.12
-"""Before going back to rest, a tool lower than this above the table rises first."""
-
-
-class ArmNotAtRest(PlanningFailed):
-    """An arm could not get back to its rest pose after a failure: the stage cannot see the
-    garment past it, so it gives up rather than retry (an operator must clear the cell)."""
-
-
 @functools.cache
 def _shipped() -> SpreadPerception:
     return SpreadPerception.shipped()
-
-
-@dataclass
-class _Timer:
-    """Seconds spent perceiving, planning and moving in this attempt."""
-
-    perception_s: float = 0.0
-    planning_s: float = 0.0
-    motion_s: float = 0.0
-    fits: list[float] = field(default_factory=list)
-
-    def add_to(self, state: dict[str, Any]) -> None:
-        """Add this attempt's times to the stage's totals in ``state``."""
-        totals = dict(state.get("totals", {}))
-        for key in ("perception_s", "planning_s", "motion_s"):
-            totals[key] = round(float(totals.get(key, 0.0)) + getattr(self, key), 3)
-        state["totals"] = totals
-
-
-@dataclass
-class _Motion:
-    """A fold's motion as planned: each arm's part and its trajectories by step
-    (``approach``, ``down``, ``fold``, ``retreat``)."""
-
-    parts: list[ArmFold]
-    plans: dict[str, dict[str, Trajectory]]
-
-    def step(self, name: str) -> dict[str, Trajectory]:
-        """Every arm's trajectory of one step, to run together."""
-        return {arm: steps[name] for arm, steps in self.plans.items()}
-
-
-class _Replay(Iterable[dict[str, Trajectory]]):
-    """A generator of plans that can be iterated again: what it has yielded is replayed, then
-    it goes on where it stopped; an error it raised is raised again at the same place."""
-
-    def __init__(self, plans: Iterator[dict[str, Trajectory]]) -> None:
-        self._plans = plans
-        self._seen: list[dict[str, Trajectory]] = []
-        self._error: FoldcellError | None = None
-        self._done = False
-
-    def __iter__(self) -> Iterator[dict[str, Trajectory]]:
-        k = 0
-        while True:
-            if k < len(self._seen):
-                yield self._seen[k]
-                k += 1
-                continue
-            if self._error is not None:
-                raise self._error
-            if self._done:
-                return
-            try:
-                self._seen.append(next(self._plans))
-            except StopIteration:
-                self._done = True
-            except (PlanningFailed, IkFailed) as exc:
-                self._error = exc
 
 
 @dataclass(frozen=True)
@@ -171,7 +109,7 @@ class FoldStage:
     def run(self, ctx: StageContext) -> StageOutcome:
         perception = ctx.settings.perception or _shipped()
         state: dict[str, Any] = dict(ctx.saved)
-        timer = _Timer()
+        timer = Timer()
         self.cloth_moved = False
         try:
             outcome = self._run(ctx, perception, state, timer)
@@ -182,7 +120,7 @@ class FoldStage:
             if not self.cloth_moved:
                 state.pop("pending", None)
             try:
-                self._make_safe(ctx, state, timer)
+                make_safe(ctx, state, timer)
                 outcome = StageOutcome.retry(exc.code, exc.message)
             except ArmNotAtRest as stuck:
                 outcome = StageOutcome.failure(exc.code, f"{exc.message}; {stuck.message}")
@@ -193,13 +131,10 @@ class FoldStage:
     # -- the loop -----------------------------------------------------------------------------
 
     def _run(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
-             timer: _Timer) -> StageOutcome:
-        if "rest" not in state:
-            state["rest"] = {n: ctx.cell.arm(n).state().tcp.as_list()
-                             for n in sorted(ctx.cell.arms)}
-            ctx.save(state)
+             timer: Timer) -> StageOutcome:
+        record_rest(ctx, state)
         if ctx.in_doubt or "pending" in state:
-            self._make_safe(ctx, state, timer)
+            make_safe(ctx, state, timer)
         while True:
             view = self._perceive(ctx, perception, state, timer)
             if "pending" in state:
@@ -226,7 +161,7 @@ class FoldStage:
             self._fold(ctx, motion, timer, state)
 
     def _perceive(self, ctx: StageContext, perception: SpreadPerception,
-                  state: dict[str, Any], timer: _Timer, again: _View | None = None,
+                  state: dict[str, Any], timer: Timer, again: _View | None = None,
                   strict: bool = False) -> _View:
         """Capture and segment (or take ``again``'s frame, mask and contour) and fit the
         model the garment should match now; the first view names the category when the
@@ -310,7 +245,7 @@ class FoldStage:
         return out
 
     def _choose(self, ctx: StageContext, options: Sequence[tuple[Fold, dict[str, Any]]],
-                view: _View, timer: _Timer) -> tuple[Fold, dict[str, Any], _Motion]:
+                view: _View, timer: Timer) -> tuple[Fold, dict[str, Any], Motion]:
         """The first fold option, arm assignment and tool orientation per arm whose whole
         motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
         several approach directions per grasp point); the last planning error if none."""
@@ -331,7 +266,7 @@ class FoldStage:
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
                                       merge=merge)
                     try:
-                        motion = self._plan_parts(ctx, parts)
+                        motion = plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue
@@ -341,67 +276,8 @@ class FoldStage:
         assert error is not None
         raise error
 
-    def _plan_parts(self, ctx: StageContext, parts: Sequence[ArmFold]) -> _Motion:
-        """Every arm's part of a fold, planned (:meth:`_part_plans`), at orientations whose
-        g-folds and retreats, run together, keep the arms apart (``check_together``): for
-        each of the first arm's first :data:`PAIRED_ORIENTATIONS` orientations that plan,
-        the second arm's orientations in turn (two hands at nearby grasps may touch at one
-        pair of orientations and not at the next)."""
-        planner = ctx.cell.require_planner()
-        if len(parts) == 1:
-            return _Motion(list(parts), {parts[0].arm: next(self._part_plans(ctx, parts[0]))})
-        first, second = parts
-        error: FoldcellError | None = None
-        # The second arm's plans do not depend on the first arm's orientation (each is
-        # planned around the other arm where it stands), so they are planned once and
-        # replayed for each of the first arm's (a profiled pants job had made 63 part plans
-        # for its 4 folds, re-planning them).
-        seconds = _Replay(self._part_plans(ctx, second))
-        for plans in itertools.islice(self._part_plans(ctx, first), PAIRED_ORIENTATIONS):
-            for other in seconds:
-                motion = _Motion(list(parts), {first.arm: plans, second.arm: other})
-                try:
-                    for step in ("fold", "retreat"):
-                        planner.check_together(motion.step(step))
-                except PlanningFailed as exc:
-                    error = exc
-                    continue
-                return motion
-        assert error is not None  # an arm planning at no orientation raised from its plans
-        raise error
-
-    def _plan_part(self, ctx: StageContext, part: ArmFold) -> dict[str, Trajectory]:
-        """One arm's approach, descent, g-fold and retreat, planned end to end at the first
-        of its tool orientations for which all four plan."""
-        return next(self._part_plans(ctx, part))
-
-    def _part_plans(self, ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajectory]]:
-        """One arm's approach, descent, g-fold and retreat, planned end to end at each of its
-        tool orientations for which all four plan, in turn; raises the last planning error
-        when none does."""
-        planner = ctx.cell.require_planner()
-        error: FoldcellError | None = None
-        found = False
-        for k in range(len(part.orientations)):
-            try:
-                approach = planner.plan(part.arm, part.pose(part.above, k))
-                down = planner.cartesian(part.arm, [part.pose(part.grasp, k)],
-                                         start=approach.positions[-1])
-                fold = planner.cartesian(part.arm, part.fold_poses(k),
-                                         start=down.positions[-1])
-                retreat = planner.cartesian(part.arm, [part.pose(part.retreat, k)],
-                                            start=fold.positions[-1])
-            except (PlanningFailed, IkFailed) as exc:
-                error = exc
-                continue
-            found = True
-            yield {"approach": approach, "down": down, "fold": fold, "retreat": retreat}
-        if not found:
-            assert error is not None
-            raise error
-
     def _resolve(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
-                 view: _View, timer: _Timer) -> tuple[str | None, _View]:
+                 view: _View, timer: Timer) -> tuple[str | None, _View]:
         """Settle a pending fold from ``view``: counted if it took effect. Returns why the
         check failed (or None), and the view fitted with the model the garment should now
         match."""
@@ -437,132 +313,36 @@ class FoldStage:
 
     # -- motion -------------------------------------------------------------------------------
 
-    def _fold(self, ctx: StageContext, motion: _Motion, timer: _Timer,
+    def _fold(self, ctx: StageContext, motion: Motion, timer: Timer,
               state: dict[str, Any]) -> None:
         """Approach, grasp, g-fold, release, and back to rest (thesis §3.8)."""
         arms = [p.arm for p in motion.parts]
-        if self._together(ctx, timer, motion.step("approach")):
-            self._move(ctx, motion.step("approach"), timer, "approach")
-            self._move(ctx, motion.step("down"), timer, "descent")
+        if together(ctx, timer, motion.step("approach")):
+            move(ctx, motion.step("approach"), timer, "approach")
+            move(ctx, motion.step("down"), timer, "descent")
         else:
             # One arm reaches its grasp, then the other, planned anew with the first arm
             # where it now is.
             for k, part in enumerate(motion.parts):
                 if k > 0:
                     t0 = time.perf_counter()
-                    motion.plans[part.arm] = self._plan_part(ctx, part)
+                    motion.plans[part.arm] = plan_part(ctx, part)
                     timer.planning_s += time.perf_counter() - t0
                 steps = motion.plans[part.arm]
-                self._move(ctx, {part.arm: steps["approach"]}, timer, "approach")
-                self._move(ctx, {part.arm: steps["down"]}, timer, "descent")
+                move(ctx, {part.arm: steps["approach"]}, timer, "approach")
+                move(ctx, {part.arm: steps["down"]}, timer, "descent")
         for part in motion.parts:
             if not ctx.cell.arm(part.arm).close_gripper().holding:
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
                                   f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
         ctx.checkpoint()
         self.cloth_moved = True
-        self._move(ctx, motion.step("fold"), timer, "g-fold")
+        move(ctx, motion.step("fold"), timer, "g-fold")
         for arm in arms:
             ctx.cell.arm(arm).open_gripper()
         ctx.checkpoint()
-        self._move(ctx, motion.step("retreat"), timer, "retreat")
-        self._to_rest(ctx, state, timer, arms)
-
-    def _move(self, ctx: StageContext, trajectories: Mapping[str, Trajectory],
-              timer: _Timer, what: str = "motion") -> None:
-        t0 = time.perf_counter()
-        results = ctx.execute_together(trajectories)
-        timer.motion_s += time.perf_counter() - t0
-        for arm, result in results.items():
-            if not result.completed:
-                raise PlanningFailed(f"the {arm} arm's {what} did not arrive: {result.message}")
-            hits = set(result.collisions) - {"table"}
-            if hits:
-                raise PlanningFailed(f"the {arm} arm's {what} touched "
-                                     f"{', '.join(sorted(hits))}")
-
-    def _to_rest(self, ctx: StageContext, state: dict[str, Any], timer: _Timer,
-                 arms: Sequence[str]) -> None:
-        """Each arm back to its rest pose: both at once where their paths, each planned
-        around the other where it stands, keep apart all the way; otherwise one after the
-        other (planned together without that check, two arms that had folded side by side
-        met on their ways back). The arm nearer the robot goes first, out of the way of the
-        one reaching past it; when its way is blocked (the other arm stands where it would
-        go), the other goes first. Raises the last planning error when no arm left can go."""
-        planner = ctx.cell.require_planner()
-        left = sorted((a for a in arms if a in state["rest"]),
-                      key=lambda a: ctx.cell.arm(a).state().tcp.position[1])
-        if len(left) == 2:
-            t0 = time.perf_counter()
-            try:
-                both = {a: planner.plan(a, Pose.from_list(state["rest"][a])) for a in left}
-            except (IkFailed, PlanningFailed):
-                both = {}
-            timer.planning_s += time.perf_counter() - t0
-            if both and self._together(ctx, timer, both):
-                self._move(ctx, both, timer, "way to rest")
-                return
-        # Each round moves one arm or raises: the first arm, in order, whose way plans.
-        while left:
-            error: FoldcellError | None = None
-            for arm in left:
-                t0 = time.perf_counter()
-                try:
-                    plan = planner.plan(arm, Pose.from_list(state["rest"][arm]))
-                    timer.planning_s += time.perf_counter() - t0
-                    self._move(ctx, {arm: plan}, timer, "way to rest")
-                except (IkFailed, PlanningFailed) as exc:
-                    timer.planning_s += time.perf_counter() - t0
-                    error = exc
-                    continue
-                left.remove(arm)
-                break
-            else:
-                assert error is not None
-                raise error
-
-    def _together(self, ctx: StageContext, timer: _Timer,
-                  trajectories: Mapping[str, Trajectory]) -> bool:
-        """Whether two arms' trajectories, each planned around the other where it stands,
-        may run at once (``Planner.check_together``): two arms going to grasp, or back to
-        rest, side by side take half the time of one after the other."""
-        if len(trajectories) < 2:
-            return False
-        t0 = time.perf_counter()
-        try:
-            ctx.cell.require_planner().check_together(trajectories)
-        except PlanningFailed:
-            return False
-        finally:
-            timer.planning_s += time.perf_counter() - t0
-        return True
-
-    def _make_safe(self, ctx: StageContext, state: dict[str, Any], timer: _Timer) -> None:
-        """After a failure or a cut-off attempt: let go, rise, and go back to rest, so the
-        next view sees the garment and no arm holds it. Raises ``ArmNotAtRest`` if an arm
-        cannot get back: an arm left over the table would be perceived as garment."""
-        planner = ctx.cell.require_planner()
-        for name in sorted(ctx.cell.arms):
-            arm = ctx.cell.arm(name)
-            arm.open_gripper()
-            if "rest" not in state:
-                continue
-            tcp = arm.state().tcp
-            if tcp.position[2] < SAFE_HEIGHT_M:
-                up = Pose((tcp.position[0], tcp.position[1],
-                           tcp.position[2] + APPROACH_HEIGHT_M), tcp.orientation)
-                # Straight up is not the only way back: plan to rest anyway.
-                with contextlib.suppress(IkFailed, PlanningFailed):
-                    self._move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise")
-        if "rest" not in state:
-            return
-        try:
-            self._to_rest(ctx, state, timer, sorted(ctx.cell.arms))
-        except (IkFailed, PlanningFailed) as exc:
-            stuck = [n for n in sorted(ctx.cell.arms) if n not in state["rest"] or not _near_pose(
-                ctx.cell.arm(n).state().tcp, Pose.from_list(state["rest"][n]))]
-            who = f"{stuck[0]} arm" if len(stuck) == 1 else "arms"
-            raise ArmNotAtRest(f"the {who} could not go back to rest: {exc.message}") from exc
+        move(ctx, motion.step("retreat"), timer, "retreat")
+        to_rest(ctx, state, timer, arms)
 
     def _store_view(self, ctx: StageContext, state: dict[str, Any], view: _View,
                     fold: Fold | None, caption: str) -> None:
@@ -580,7 +360,7 @@ class FoldStage:
         done = int(state.get("done", 0))
         ctx.store_artifact(f"top_fold{done}.png", encode_png(image), "image/png")
 
-    def _measure(self, state: dict[str, Any], timer: _Timer) -> dict[str, Measurement]:
+    def _measure(self, state: dict[str, Any], timer: Timer) -> dict[str, Measurement]:
         """The stage record's measurements: times over all attempts so far (perception,
         planning, motion), the last matching cost, the folds done."""
         out: dict[str, Measurement] = {k: float(v)
@@ -664,10 +444,6 @@ def _largest_offset(fit: ModelFit, expected: Mapping[str, Sequence[float]],
     want = pixels_to_table([expected[n] for n in names], frame.intrinsics,
                            frame.camera_to_world)
     return float(np.linalg.norm(want[:, None, :2] - seen[None, :, :2], axis=2).min(axis=1).max())
-
-
-def _near_pose(a: Pose, b: Pose, tolerance_m: float = 0.01) -> bool:
-    return float(np.linalg.norm(np.subtract(a.position, b.position))) <= tolerance_m
 
 
 def register(registry: StageRegistry) -> None:

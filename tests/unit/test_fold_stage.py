@@ -16,7 +16,8 @@ from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.fold_motion import CREASE_ALLOWANCE_M, ORIENTATIONS, TILTS_RAD
 from state_machine.context import StageContext, StageSettings
-from state_machine.stages.fold import PAIRED_ORIENTATIONS, FoldStage
+from state_machine.stages.arm_moves import PAIRED_ORIENTATIONS
+from state_machine.stages.fold import FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
 from tests.unit.fakes import MemoryArtifacts
 

@@ -8,11 +8,18 @@ import pytest
 
 from domain.errors import InvalidInput
 from domain.perception.folding_axis import inner_boundary
-from domain.planning.fold_motion import arm_folds
+from domain.planning.fold_motion import (
+    APPROACH_HEIGHT_M,
+    GRASP_HEIGHT_M,
+    ORIENTATIONS,
+    TILTS_RAD,
+    arm_folds,
+)
 from domain.planning.unfold_plans import (
     FINGERTIP_DEPTH_M,
     grasp_candidates,
     hold_candidates,
+    hold_part,
     unfold_fold,
     unfold_parts,
 )
@@ -103,3 +110,17 @@ def test_the_pulling_grasp_slides_the_fingertips_between_the_layers():
     assert other.arm != part.arm  # either arm may pull (§5.6: the thesis had one gripper)
     with pytest.raises(InvalidInput):
         unfold_parts(fold, 0.0)
+
+
+def test_the_holding_hand_goes_down_onto_the_bottom_layer_and_stays_there_for_the_pull():
+    hold = hold_part("left", np.array([0.1, -0.05]), delta_m=0.003)
+    assert hold.arm == "left"
+    assert hold.grasp == pytest.approx([0.1, -0.05, 0.003 + GRASP_HEIGHT_M])
+    # Its whole "fold" is the one pose it holds: it does not move while the other arm pulls.
+    assert hold.path.shape == (1, 3)
+    assert hold.path[0] == pytest.approx(hold.grasp)
+    assert hold.above[2] == pytest.approx(hold.grasp[2] + APPROACH_HEIGHT_M)
+    assert hold.retreat == pytest.approx(hold.above)
+    assert len(hold.orientations) == ORIENTATIONS * len(TILTS_RAD)
+    with pytest.raises(InvalidInput):
+        hold_part("left", np.array([0.1, -0.05]), delta_m=0.0)
