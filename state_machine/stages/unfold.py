@@ -98,6 +98,9 @@ GRASP_TRIES = 4
 axis come first, and the nearer ones lift a layer by its middle."""
 HOLD_TRIES = 3
 """Holding candidates tried with each grasp candidate and pulling arm."""
+MISSED_RADIUS_M = 0.03
+"""A grasp candidate this near a grasp that closed on nothing is not tried again: the
+fingers' pinch reaches 2.5 cm."""
 GARMENT_STRIDE_PX = 4
 """Every this many pixels of the top camera's mask place the wrist's look: its box and
 principal axis need no more."""
@@ -198,12 +201,13 @@ class UnfoldStage:
                 self._store(ctx, look, None, (), (), "a top layer with no folding axis")
                 raise UnfoldFailed("detection", "a top layer was found, but every candidate "
                                    "axis's reflection overlaps the garment")
-            motion, grasp_px, hold_px = self._plan(ctx, look, timer)
+            motion, grasp_px, hold_px = self._plan(ctx, look, timer, state.get("missed", []))
             self._store(ctx, look, found.axis, [grasp_px], [hold_px],
                         f"unfolding {done + 1}")
             ctx.progress(min(done / 2, 0.9), f"unfolding {done + 1}")
             self._unfold(ctx, state, motion, timer)
             state["unfoldings"] = done + 1
+            state.pop("missed", None)  # a new layout: the grasps missed were in the old one
             ctx.save(state)
         raise AssertionError("unreachable")  # pragma: no cover
 
@@ -295,11 +299,15 @@ class UnfoldStage:
 
     # -- planning -----------------------------------------------------------------------------
 
-    def _plan(self, ctx: StageContext, look: _Look, timer: Timer
+    def _plan(self, ctx: StageContext, look: _Look, timer: Timer,
+              missed: Sequence[Sequence[float]] = ()
               ) -> tuple[Motion, npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """The first grasp candidate, pulling arm, holding candidate and tool orientations
         whose pull and hold both plan and keep apart (§5.6, Fig. 5.9a's priority queue);
-        returns the motion and the grasp's and hold's pixels."""
+        returns the motion and the grasp's and hold's pixels. Grasp candidates within
+        :data:`MISSED_RADIUS_M` of a grasp that closed on nothing in this layout
+        (``missed``, (x, y) world m) are passed over: the same view gives the same
+        candidates, and the same miss."""
         found = look.found
         assert found.axis is not None
         assert found.chosen is not None
@@ -316,6 +324,14 @@ class UnfoldStage:
         axis = look.to_table(found.axis)
         delta_m = max(found.heights.mu_bottom_mm, 0.5) / 1000.0
         grasp_xy, hold_xy = look.to_table(grasps), look.to_table(holds)
+        if len(missed):
+            gone = np.asarray(missed, dtype=np.float64).reshape(-1, 2)
+            fresh = np.linalg.norm(grasp_xy[:, None] - gone[None], axis=2).min(axis=1) \
+                > MISSED_RADIUS_M
+            grasps, grasp_xy = grasps[fresh], grasp_xy[fresh]
+            if len(grasps) == 0:
+                raise UnfoldFailed("execution", "every grasp candidate of the top layer "
+                                   "closed on nothing")
         error: FoldcellError | None = None
         t0 = time.perf_counter()
         try:
@@ -350,6 +366,8 @@ class UnfoldStage:
         # The pulling hand closes first: in the simulated cell taking a layer frees it, which
         # loads the cloth again, and would drop a hold already made.
         if not ctx.cell.arm(pull.arm).close_gripper().holding:
+            state.setdefault("missed", []).append([round(float(v), 4) for v in pull.grasp[:2]])
+            ctx.save(state)
             raise GraspFailed(f"the {pull.arm} gripper closed on nothing at "
                               f"({pull.grasp[0]:.3f}, {pull.grasp[1]:.3f}) m")
         ctx.checkpoint()

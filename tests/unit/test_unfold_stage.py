@@ -18,7 +18,7 @@ from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.unfold_plans import FINGERTIP_DEPTH_M, HOLD_CLEARANCE_M
 from state_machine.context import StageContext, StageSettings
-from state_machine.stages.unfold import UnfoldStage
+from state_machine.stages.unfold import MISSED_RADIUS_M, UnfoldStage
 from tests.support.fakes import HOME_TCP
 from tests.support.folded_table import AXIS_X, GARMENT, LAYER_M, FoldedTable, UnfoldingArm
 from tests.support.table_world import table_background
@@ -129,3 +129,13 @@ def test_a_restart_in_doubt_lets_go_and_looks_afresh_rather_than_pulling_again(p
     assert outcome.measurements["unfoldings"] == 1
     assert all(a._gripper_open for a in run.arms.values())
     assert np.isfinite(float(outcome.measurements["motion_s"]))
+
+
+def test_a_grasp_that_missed_is_not_tried_again_in_the_next_attempt(perception):
+    run = Run(perception, holding=False)
+    assert run.attempt().kind is OutcomeKind.RETRY
+    first = run.world.closed_at[0][1]
+    assert run.attempt().kind is OutcomeKind.RETRY
+    second = run.world.closed_at[-1][1]
+    assert np.hypot(first[0] - second[0], first[1] - second[1]) > MISSED_RADIUS_M
+    assert len(run.saved["missed"]) == 2
