@@ -39,6 +39,9 @@ HOLD_CANDIDATES = 6
 """Holding points sampled over the bottom layer."""
 FINGERTIP_DEPTH_M = 0.03
 """How far below the tool centre the gripper's fingertips reach (the Panda hand's)."""
+TIE_M = 0.03
+"""Grasp candidates this much nearer the axis than the farthest one count as as far
+(:func:`grasp_candidates`)."""
 HOLD_CLEARANCE_M = 0.05
 """A holding point keeps this far from the top layer and from the garment's outline: the
 pressing fingers stay on the bottom layer, clear of the layer being pulled over them."""
@@ -53,11 +56,18 @@ def _axis_distance(px: PixelsXY, axis_px: PixelsXY) -> npt.NDArray[np.float64]:
 
 
 def grasp_candidates(top: Mask, garment: Mask, axis_px: PixelsXY,
-                     count: int = GRASP_CANDIDATES) -> PixelsXY:
+                     count: int = GRASP_CANDIDATES, tie_px: float = 0.0) -> PixelsXY:
     """Up to ``count`` points (K, 2) px sampled evenly along the top layer's inner boundary
     (:func:`inner_boundary`), in order of their distance from the folding axis ``axis_px``
     (2, 2) px, farthest first (thesis §5.6). Raises ``InvalidInput`` when the layer has no
-    inner boundary."""
+    inner boundary.
+
+    ``tie_px``: candidates less than this nearer the axis than the farthest one count as as
+    far (:data:`TIE_M` in pixels), and of them the one nearest the middle of the layer along
+    the axis goes first. A departure from the thesis's strict order: a strip folded over a
+    slightly slanted axis has its farthest point at one end, and a simulated towel's 53 cm
+    strip pulled back by that corner crumpled with its far end still folded (seed 8); pulled
+    by its middle, the strip's two ends hang back alike."""
     contours, _ = cv2.findContours(top.astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -69,7 +79,17 @@ def grasp_candidates(top: Mask, garment: Mask, axis_px: PixelsXY,
         raise InvalidInput("the top layer has no edge on the bottom layer to grasp")
     picks = np.unique(np.linspace(0, len(on) - 1, min(count, len(on))).round().astype(int))
     pts = on[picks].astype(np.float64)
-    out: PixelsXY = pts[np.argsort(-_axis_distance(pts, axis_px), kind="stable")]
+    far = _axis_distance(pts, axis_px)
+    order = np.argsort(-far, kind="stable")
+    tied = order[far[order] >= far[order[0]] - tie_px]
+    if len(tied) > 1:
+        a, b = np.asarray(axis_px, dtype=np.float64)
+        d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
+        ys, xs = np.nonzero(top)
+        middle = float(np.mean((np.column_stack([xs, ys]) - a) @ d))
+        along = np.abs((pts[tied] - a) @ d - middle)
+        order = np.concatenate([tied[np.argsort(along, kind="stable")], order[len(tied):]])
+    out: PixelsXY = pts[order]
     return out
 
 

@@ -70,6 +70,7 @@ from domain.perception.spread_pose import SpreadPerception
 from domain.planning.look_down import look_at_garment, pose_matrix, tool_pose_for
 from domain.planning.unfold_plans import (
     HOLD_CLEARANCE_M,
+    TIE_M,
     grasp_candidates,
     hold_candidates,
     hold_part,
@@ -313,7 +314,8 @@ class UnfoldStage:
         assert found.chosen is not None
         layer = found.top_layers[found.chosen].mask
         try:
-            grasps = grasp_candidates(layer, found.mask, found.axis)
+            grasps = grasp_candidates(layer, found.mask, found.axis,
+                                      tie_px=TIE_M * look.frame.intrinsics.fx / look.distance_m)
         except InvalidInput as exc:
             raise UnfoldFailed("detection", exc.message) from exc
         clearance_px = HOLD_CLEARANCE_M * look.frame.intrinsics.fx / look.distance_m
@@ -358,28 +360,34 @@ class UnfoldStage:
 
     def _unfold(self, ctx: StageContext, state: dict[str, Any], motion: Motion,
                 timer: Timer) -> None:
-        """Pull the top layer back over its axis while the other hand holds the bottom one."""
+        """Pull the top layer back over its axis while the other hand holds the bottom one.
+
+        The holding hand goes down onto the bottom layer first, open; the pulling one,
+        planned again with the other where it now stands, goes down and closes on the top
+        layer; the holding hand closes; the pull follows at once. In the simulated cell a
+        layer freed of its pins sinks through the layer below (no self-collision): taken
+        while the other hand was still on its way, it had sunk 7 mm, under the bottom layer,
+        before the pull (seed 8). And the pulling hand closes before the holding one, as
+        taking a layer loads the cloth again to undo its crease's set, which a hold already
+        made would prevent (the crease then stood up 5 cm against the pull)."""
         pull, hold = motion.parts
+        held = motion.plans[hold.arm]
+        move(ctx, {hold.arm: held["approach"]}, timer, "approach")
+        move(ctx, {hold.arm: held["down"]}, timer, "descent to hold")
+        ctx.checkpoint()
+        t0 = time.perf_counter()
+        try:
+            motion.plans[pull.arm] = plan_part(ctx, pull)
+        finally:
+            timer.planning_s += time.perf_counter() - t0
         steps = motion.plans[pull.arm]
         move(ctx, {pull.arm: steps["approach"]}, timer, "approach")
         move(ctx, {pull.arm: steps["down"]}, timer, "descent between the layers")
-        # The pulling hand closes first: in the simulated cell taking a layer frees it, which
-        # loads the cloth again, and would drop a hold already made.
         if not ctx.cell.arm(pull.arm).close_gripper().holding:
             state.setdefault("missed", []).append([round(float(v), 4) for v in pull.grasp[:2]])
             ctx.save(state)
             raise GraspFailed(f"the {pull.arm} gripper closed on nothing at "
                               f"({pull.grasp[0]:.3f}, {pull.grasp[1]:.3f}) m")
-        ctx.checkpoint()
-        # Planned with the pulling arm at rest; it now stands at its grasp.
-        t0 = time.perf_counter()
-        try:
-            motion.plans[hold.arm] = plan_part(ctx, hold)
-        finally:
-            timer.planning_s += time.perf_counter() - t0
-        held = motion.plans[hold.arm]
-        move(ctx, {hold.arm: held["approach"]}, timer, "approach")
-        move(ctx, {hold.arm: held["down"]}, timer, "descent to hold")
         ctx.cell.arm(hold.arm).close_gripper()  # pressing holds even if it pinches nothing
         ctx.checkpoint()
         move(ctx, {pull.arm: steps["fold"]}, timer, "pull")

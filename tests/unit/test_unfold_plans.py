@@ -49,6 +49,17 @@ def test_grasp_points_lie_on_the_layers_inner_edge_farthest_from_the_axis_first(
     assert np.ptp(pts[:, 1]) > 80
 
 
+def test_of_the_grasp_points_about_as_far_from_the_axis_the_middle_one_goes_first():
+    top, garment = _folded_rectangle()  # the inner edge slants by 20 px over its 120 px
+    strict = grasp_candidates(top, garment, AXIS, count=7)
+    tied = grasp_candidates(top, garment, AXIS, count=7, tie_px=25.0)
+    assert sorted(map(tuple, strict)) == sorted(map(tuple, tied))  # the same points
+    assert strict[0][1] == pytest.approx(40, abs=3)  # strictly: the farthest, one end
+    assert tied[0][1] == pytest.approx(100, abs=12)  # tied: the middle of the layer
+    # A tolerance smaller than the slant between two picks keeps the strict order.
+    assert np.array_equal(grasp_candidates(top, garment, AXIS, count=7, tie_px=0.5), strict)
+
+
 def test_the_inner_edge_is_not_the_garments_outline():
     top, garment = _folded_rectangle()
     inner = inner_boundary(top, garment)
