@@ -73,9 +73,10 @@ def test_a_folded_towel_is_pulled_open_by_one_hand_while_the_other_holds_it(perc
     # The layers' heights were measured from the wrist's view: Δ = 3 mm.
     assert outcome.measurements["mu_b_mm"] == pytest.approx(LAYER_M * 1000, abs=0.5)
     assert str(outcome.measurements["camera"]).endswith("-wrist")
-    # The holding hand closed first, on the bottom layer, clear of the top one; then the
-    # pulling hand, on the top layer, its fingertips between the layers.
-    (hold_arm, hold), (pull_arm, pull) = run.world.closed_at
+    # The pulling hand closed first, on the top layer, its fingertips between the layers
+    # (the holding hand had gone down first, open); then the other hand, on the bottom
+    # layer, clear of the top one.
+    (pull_arm, pull), (hold_arm, hold) = run.world.closed_at
     assert pull_arm != hold_arm
     x0, y0, x1, y1 = GARMENT
     assert 2 * AXIS_X - x1 <= pull[0] <= AXIS_X
@@ -134,7 +135,7 @@ def test_a_restart_in_doubt_lets_go_and_looks_afresh_rather_than_pulling_again(p
 def test_a_grasp_that_missed_is_not_tried_again_in_the_next_attempt(perception):
     run = Run(perception, holding=False)
     assert run.attempt().kind is OutcomeKind.RETRY
-    first = run.world.closed_at[1][1]  # the pull's (the hold closed first)
+    first = run.world.closed_at[0][1]
     assert run.attempt().kind is OutcomeKind.RETRY
     second = run.world.closed_at[-1][1]
     assert np.hypot(first[0] - second[0], first[1] - second[1]) > MISSED_RADIUS_M
