@@ -32,20 +32,28 @@ bottom one). Levers, measured on a 503-vertex towel (``scripts/bench_sim_fold.py
   noise model is applied to it like to anything else. No sensor-side trick is involved.
 
 What this departs from: the pinned top layer is held in place (it neither slides nor sags
-while pinned); the bottom layer is free and physical. The crease is a one-edge ramp (2–3 cm
-at the default mesh) rather than a rounded fold. Thickness is a per-category constant
-(:data:`CLOTH_THICKNESS_M`), not a property of the simulated material. Whoever grasps the
-top layer must :meth:`LayerSupport.release` it first (the pins would hold the cloth against
-the gripper); once released, the layers pass through each other again.
+while pinned); the bottom layer is free and physical. The crease is a sharp edge (the
+vertices on the axis, halfway between the layers) rather than a rounded fold. Thickness is
+a per-category constant (:data:`CLOTH_THICKNESS_M`), not a property of the simulated
+material. Whoever grasps the top layer must :meth:`LayerSupport.release` it first (the pins
+would hold the cloth against the gripper); once released, the layers pass through each
+other again.
 
 Folded scenes: :func:`lay_out_folded` folds the garment for scene set-up, not with the arms:
-it is the operator's folding, not a motion the pipeline plans. The settled cloth is put into
-its folded shape (:func:`folded_shape`: mirrored across each axis, layers at the thickness
-and twice it, the cloth beside the axis moved onto it) and loaded again in that shape, so the
-creases are set rather than bent springs, with its collision margin at the thickness, and
-each top layer is pinned. :func:`hinge_fold`, a half-turn of the layer about the axis by
-anchors, is what it replaced (its crease rolled up 15-21 mm high); the crease-memory tests
-still fold with it, as a bent crease is what they need. The scripted arm fold,
+it is the operator's folding, not a motion the pipeline plans. The folds are drawn first and
+meshed in (each axis a line of mesh vertices), so a fold mirrors whole triangles and keeps
+every edge's length; the settled cloth is put into its folded shape (:func:`folded_shape`:
+mirrored across each axis, layers at the thickness and twice it, the crease on the axis
+between them) and loaded again in that shape, so the creases are set rather than bent
+springs, with its collision margin at the thickness, and each top layer is pinned. Folded
+across triangles instead, the crease's triangles had to be squeezed against the axis, and
+their springs threw it up when a grasp undid the set (15-80 mm, seen in a simulated
+unfolding job). A grasp of a top layer frees it and undoes its set
+(:meth:`FoldedTruth.grasped`); let go of still folded over, it is pinned and set again
+(:meth:`FoldedTruth.let_go`), or it would sink through the bottom layer.
+:func:`hinge_fold`, a half-turn of the layer about the axis by anchors, is what the folded
+shape replaced (its crease rolled up 15-21 mm high); the crease-memory tests still fold with
+it, as a bent crease is what they need. The scripted arm fold,
 :func:`fold_with_arms`, is the robot's.
 """
 
@@ -64,8 +72,9 @@ import pybullet as p
 
 from adapters.sim.arm_group import execute_together
 from adapters.sim.barycentric import cover
-from adapters.sim.garment import SimGarment
+from adapters.sim.garment import ClothParams, SimGarment
 from adapters.sim.ground_truth import project
+from adapters.sim.meshing import mesh_outline
 from adapters.sim.world import GRIPPER_DOWN, SimWorld
 from domain.errors import InvalidInput, PlanningFailed
 from domain.frames import RgbdFrame
@@ -391,8 +400,10 @@ class FoldedTruth:
     ``axes``: (start (3,), end (3,)) world metres, the ends of each fold's crease, measured
     on the folded cloth; ``top_layers``: (K,) vertex indices of each fold's top layer;
     ``supports``: the pins holding each top layer at its thickness; ``folds``: the folds as
-    laid out; ``spread``: (V, 3) the cloth as it lay spread before them; ``garment``: the
-    folded garment, in ``world``.
+    laid out (the axis through the crease's vertices as they lay spread); ``spread``:
+    (V, 3) the cloth as it lay spread before them; ``garment``: the folded garment, in
+    ``world``; ``freed``: the folds whose layer a grasp has freed and no gripper has let go
+    of yet (see :meth:`let_go`).
     """
 
     axes: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]
@@ -403,36 +414,44 @@ class FoldedTruth:
     spread: Points3
     garment: SimGarment
     world: SimWorld
+    freed: list[int] = field(default_factory=list)
 
     def release(self) -> None:
         """Release every layer's pins."""
         for s in self.supports:
             s.release()
+        self.freed.clear()
 
     def grasped(self, tcp: npt.NDArray[np.float64]) -> bool:
         """A gripper closes at ``tcp`` (3,) world m (a ``SimWorld.grasp_hooks`` hook): the
         pinned top layers it reaches (:data:`GRASP_REACH_M`) are released, and their folds'
-        creases are no longer set. Returns whether no layer is left pinned (the hook is
-        spent).
+        creases are no longer set. Returns False (the hook is never spent while the world
+        runs: a layer let go of folded over is pinned again, :meth:`let_go`, for the next
+        grasp to free).
 
         The cloth was loaded in its folded shape (:func:`lay_out_folded`), so an unfolded
         layer would be pulled back over its crease by its springs. A taken layer's cloth is
         therefore loaded again with the rest shape of the garment folded by the other folds
         only (:func:`folded_shape` of the spread cloth), at the place it lies now; the other
         layers are pinned again. Not while a gripper holds the cloth (a reload would drop its
-        hold): the pulling hand closes before the holding one."""
+        hold): the pulling hand closes before the holding one. The crease was meshed along
+        the axis, so its edges keep their length folded or not: nothing springs out when the
+        set is undone (measured with the old squeezed crease: 11 % of a garment's pixels
+        stood 15-80 mm high once its first layer was unfolded)."""
         if not self.world.connected:
             self.release()
             return True
         verts = self.garment.vertices(self.world)
-        taken = [s for s in self.supports if s.active and float(np.min(np.linalg.norm(
-            verts[s.vertices, :2] - np.asarray(tcp)[:2], axis=1))) <= GRASP_REACH_M]
+        taken = [k for k, s in enumerate(self.supports) if s.active and float(np.min(
+            np.linalg.norm(verts[s.vertices, :2] - np.asarray(tcp)[:2], axis=1)))
+            <= GRASP_REACH_M]
         if not taken:
-            return not any(s.active for s in self.supports)
-        for support in taken:
-            support.release()
+            return False
+        for k in taken:
+            self.supports[k].release()
+            self.freed.append(k)
         self._unset_creases(verts)
-        return not any(s.active for s in self.supports)
+        return False
 
     def _unset_creases(self, now: Points3) -> None:
         """Load the cloth again with only the still pinned folds set (see :meth:`grasped`)."""
@@ -459,9 +478,88 @@ class FoldedTruth:
             self._pin(k)
         world.step(2)  # the renderer's copy of the mesh follows a step, not resetMeshData
 
+    def let_go(self, cloth: int) -> None:
+        """A gripper let go of ``cloth`` (a ``SimWorld.let_go_hooks`` hook, and
+        :meth:`after_command` for a cloth still pinned, which ``SimWorld.let_go`` passes
+        over): each freed layer that still lies mostly folded over (:func:`folded_over`) is
+        pinned again where it lies, at twice the thickness, and its crease set again.
+
+        A grasp that let the layer go folded over (a failed unfolding) would otherwise leave
+        it free on the bottom layer, which it sinks through (the cloth does not collide with
+        itself), and the next look would see no fold. A layer laid back over its axis stays
+        free. Runs before the crease memory's hook (``SimWorkspace``), which then finds the
+        cloth pinned and leaves its rest shape alone."""
+        world, garment = self.world, self.garment
+        if (cloth != garment.body or not self.freed or not world.connected
+                or _held_by_arm(world, cloth)):
+            return
+        now = garment.vertices(world)
+        again = [k for k in self.freed if folded_over(now, self.spread, garment.mesh.triangles,
+                                                      self.folds[k], self.thickness_m)]
+        self.freed.clear()
+        if not again:
+            return
+        shaped = now.copy()
+        for k in again:
+            layer = self.top_layers[k]
+            below = surface_below(now, garment.mesh.triangles, layer, layer)
+            # At 2Δ at least: the free cloth sinks into the table's margin for a while after
+            # a reload (measured: the bottom layer 2 mm low), and would pin the layer low.
+            shaped[layer, 2] = np.where(np.isnan(below),
+                                        np.clip(now[layer, 2], self.thickness_m,
+                                                2 * self.thickness_m),
+                                        np.maximum(below + self.thickness_m,
+                                                   2 * self.thickness_m))
+        pinned = [k for k, s in enumerate(self.supports) if s.active]
+        for k in pinned:
+            self.supports[k].release()
+        # Its present shape becomes its rest shape: the creases of the layers folded over set
+        # where they lie (a rest shape of the ideal fold would pull the moved layer back).
+        garment.reload(world, shaped, "restacked")
+        for k in sorted({*pinned, *again}):
+            self._pin(k)
+        world.step(2)  # the renderer's copy of the mesh follows a step
+
+    def after_command(self) -> None:
+        """A ``SimWorld.command_hooks`` hook: :meth:`let_go` once no gripper holds the
+        garment, also while another layer's pins hold it (``SimWorld.let_go`` runs its hooks
+        only for a cloth nothing holds)."""
+        if self.freed and self.world.connected:
+            self.let_go(self.garment.body)
+
     def _pin(self, k: int) -> None:
         self.supports[k] = _pin_layer(self.world, self.garment, self.top_layers[k],
                                       self.thickness_m)
+
+
+FOLDED_OVER_SHARE = 0.5
+"""A freed layer lies folded over when more than this share of its vertices lie on the
+garment's side of its axis over other cloth."""
+
+
+def folded_over(vertices: Points3, spread: Points3, triangles: npt.NDArray[np.integer],
+                fold: FoldPlan, thickness_m: float) -> bool:
+    """Whether a fold's top layer (``fold``'s moving vertices) lies folded over, with the
+    cloth ``vertices`` (V, 3) world m as they lie now (``spread``: (V, 3) as they lay before
+    the fold, which gives the side the layer came from): most of it on the other side of the
+    fold's axis, where the fold put it, and over the rest of the cloth seen from above, not
+    more than ``thickness_m`` under the surface there (a layer that sank through the bottom
+    one does not lie on it)."""
+    point, direction, moving = fold
+    d = horizontal_unit(np.append(direction, 0.0))[:2]
+    normal = np.array([-d[1], d[0]])
+    if float(np.mean((spread[moving, :2] - point) @ normal)) > 0:
+        normal = -normal  # from the axis towards the garment
+    dist = (vertices[moving, :2] - point) @ normal
+    below = surface_below(vertices, triangles, moving, moving)
+    over = ~np.isnan(below) & (vertices[moving, 2] >= np.nan_to_num(below) - thickness_m)
+    return bool(np.mean((dist > 0) & over) > FOLDED_OVER_SHARE)
+
+
+def _held_by_arm(world: SimWorld, cloth: int) -> bool:
+    """Whether a gripper holds ``cloth``. ``SimWorld.anchored`` counts the layers' pins too,
+    and the world has no public word for a gripper's hold alone."""
+    return cloth in world._holders()
 
 
 def _pin_layer(world: SimWorld, garment: SimGarment, layer: Indices, thickness_m: float
@@ -535,9 +633,12 @@ def _sample_folds(xy: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer
     raise InvalidInput("no pair of non-overlapping folds fits this garment")
 
 
-CREASE_SQUEEZE = 0.05
-"""The crease's strip of cloth (see :func:`folded_shape`) is pressed to this fraction of its
-width against the axis."""
+def crease_of(triangles: npt.NDArray[np.integer], moving: Indices) -> Indices:
+    """(C,) the crease of a fold whose ``moving`` vertices (K,) turn over: the other
+    vertices of the triangles (T, 3) that hold a moving one. On a mesh with the fold's axis
+    meshed in (``mesh_outline(chords=)``) these are the vertices on the axis."""
+    touching = triangles[np.isin(triangles, moving).any(axis=1)]
+    return np.setdiff1d(touching.ravel(), moving).astype(np.int64)
 
 
 def folded_shape(vertices: Points3, triangles: npt.NDArray[np.integer],
@@ -547,15 +648,17 @@ def folded_shape(vertices: Points3, triangles: npt.NDArray[np.integer],
     over each of ``folds`` (axis point (2,), axis direction (2,), the moving vertices (K,))
     the way a folded garment lies (thesis Fig. 5.1): the moving part mirrored across the
     axis, the bottom layer at ``thickness_m`` above the table and each top layer at twice
-    that, the wrinkles of each vertex kept. ``triangles``: (T, 3) the mesh.
+    that, the crease (:func:`crease_of`) put onto the axis halfway between, the wrinkles of
+    each vertex kept. ``triangles``: (T, 3) the mesh. Returns the shape and, per fold, the
+    vertices of its crease. Top layers must not share vertices.
 
-    The crease's strip (the cloth as far from the axis as the farthest vertex of a triangle
-    that the axis crosses) is pressed against the axis, to :data:`CREASE_SQUEEZE` of its
-    width: every edge along the strip's sides then lies on the axis, and the fold's edge
-    seen from above is the straight line the thesis's axis is (§5.1). Mirrored as it is,
-    that edge would run along whichever vertices lie nearest the axis, a zigzag up to a mesh
-    edge inside it. Returns the shape and, per fold, the vertices of its crease's strip.
-    Top layers must not share vertices.
+    Meant for a mesh with the axes meshed in (:func:`lay_out_folded`): its crease lies on
+    the axis already, no triangle crosses it, and the fold keeps every edge's length, so a
+    rest shape folded by fewer folds (:meth:`FoldedTruth.grasped`) differs from the folded
+    cloth only by the turn of the layers. Folded across triangles instead, the triangles
+    the axis cuts cannot keep their edges: pressed against the axis (as this did before,
+    to 5 % of their width), their springs threw the crease 15-80 mm up once the set was
+    undone.
     """
     shape = vertices.copy()
     # Where the settled sheet lies depends on how far the contact has pushed it out of the
@@ -567,23 +670,17 @@ def folded_shape(vertices: Points3, triangles: npt.NDArray[np.integer],
         if seen[moving].any():
             raise InvalidInput("the folds' top layers share cloth")
         seen[moving] = True
+        crease = crease_of(triangles, moving)
+        if len(crease) == 0:
+            raise InvalidInput("the fold axis does not cross the garment")
         d = horizontal_unit(np.append(direction, 0.0))[:2]
         normal = np.array([-d[1], d[0]])
         dist = (vertices[:, :2] - point) @ normal
-        if float(np.mean(dist[moving])) > 0:
-            normal, dist = -normal, -dist  # negative on the moving side
-        moved = np.zeros(len(vertices), dtype=bool)
-        moved[moving] = True
-        crossed = triangles[moved[triangles].any(axis=1) & ~moved[triangles].all(axis=1)]
-        if len(crossed) == 0:
-            raise InvalidInput("the fold axis does not cross the garment")
-        width = float(np.abs(dist[crossed]).max())
-        strip = np.flatnonzero(np.abs(dist) <= width)
-        folded_dist = np.where(moved, -dist, dist)
-        folded_dist[strip] = CREASE_SQUEEZE * np.abs(dist[strip])
-        shape[:, :2] += (folded_dist - dist)[:, None] * normal
-        shape[moved, 2] += thickness_m
-        creases.append(strip.astype(np.int64))
+        shape[moving, :2] -= 2.0 * dist[moving, None] * normal
+        shape[crease, :2] -= dist[crease, None] * normal
+        shape[moving, 2] += thickness_m
+        shape[crease, 2] += 0.5 * thickness_m
+        creases.append(crease)
     return shape, creases
 
 
@@ -594,56 +691,105 @@ def lay_out_folded(workspace: SimWorkspace, category: GarmentCategory,
     times over random axes whose top layers do not overlap (thesis §5.1, Fig. 5.1c).
 
     ``folds=None`` draws one or two folds, and folds once where no two fit (some long-sleeved
-    shirts); an explicit count that does not fit raises ``InvalidInput``. The settled spread
-    cloth is put into its folded shape (:func:`folded_shape`) and loaded again in it, so the
-    shape is its rest shape (the creases take a set, as in :mod:`adapters.sim.crease_memory`),
-    with a collision margin of the cloth's thickness, so the bottom layer lies at its
-    thickness on the table; each top layer is pinned at twice that (nothing else would hold
-    it on the bottom layer: see "Layer thickness" above). Returns the axes and top layers as
-    ground truth. ``item``: the garment is that item of its category
-    (``SimWorkspace.item_shape``), else drawn from ``rng``.
+    shirts); an explicit count that does not fit raises ``InvalidInput``. ``item``: the
+    garment is that item of its category (``SimWorkspace.item_shape``), else drawn from
+    ``rng``.
 
-    This replaced a simulated half-turn of each top layer (:func:`hinge_fold`), measured on
-    the 195 configurations of ``foldcell sim dataset --scenario folded``: the mass-spring
-    crease could not fold flat over its 3.5 cm mesh edges and rolled up 15-21 mm high over
-    the 2-3 cm beside the axis, and the bottom layer lay on the 4 mm collision margin, so the
-    top layer stood at 1.7 times the bottom's height rather than twice it (§5.4's model).
+    The folds are drawn on the flat mesh (:func:`_sample_folds`), and the outline is meshed
+    again with their axes as chords (``mesh_outline(chords=)``): vertices on each axis, no
+    triangle across it, so folding is a mirror of whole triangles. That mesh is spawned and
+    settled, and put into its folded shape (:func:`folded_shape`, over the line through each
+    crease's settled vertices) and loaded again in it, so the shape is its rest shape (the
+    creases take a set, as in :mod:`adapters.sim.crease_memory`), with a collision margin of
+    the cloth's thickness, so the bottom layer lies at its thickness on the table; each top
+    layer is pinned at twice that (nothing else would hold it on the bottom layer: see
+    "Layer thickness" above). Returns the axes and top layers as ground truth.
+
+    Folded across the triangles of a mesh meshed without the axes, the crease's strip had to
+    be squeezed against the axis; when a grasp undid the set, its compressed springs threw
+    it up (seen in a simulated unfolding job: 11 % of the garment's pixels 15-80 mm high
+    after the first layer was unfolded). A simulated half-turn of each top layer
+    (:func:`hinge_fold`), before that, rolled the crease up 15-21 mm over its 3.5 cm mesh
+    edges.
     """
     if folds not in (None, 1, 2):
         raise InvalidInput("the folded scenario folds once or twice")
     world = workspace.world
-    garment = workspace._spawn(category, rng, warp_m=0.01, item=item)
+    params: ClothParams | None = None
+    if item is None:
+        outline, flat = workspace.garment_shape(category, rng)
+    else:
+        outline, flat, params = workspace.item_shape(category, item)
+    if folds is None:
+        try:
+            local = _sample_folds(flat.vertices[:, :2], flat.triangles, rng,
+                                  1 + int(rng.integers(2)))
+        except InvalidInput:
+            local = _sample_folds(flat.vertices[:, :2], flat.triangles, rng, 1)
+    else:
+        local = _sample_folds(flat.vertices[:, :2], flat.triangles, rng, folds)
+    mesh = mesh_outline(outline, target_vertices=workspace.mesh_vertices,
+                        chords=[(point, direction) for point, direction, _ in local])
+    sides: list[Indices] = []
+    for point, direction, moving in local:
+        normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
+        side = float(np.sign(np.mean((flat.vertices[moving, :2] - point) @ normal)))
+        dist = (mesh.vertices[:, :2] - point) @ normal * side
+        # Strictly beyond the axis: the vertices on it are the crease, and stay.
+        sides.append(np.flatnonzero(dist > ON_AXIS_M).astype(np.int64))
+    garment, pose = workspace.spawn_shape(category, outline, mesh, params, rng, warp_m=0.01)
     world.step(workspace.settle_steps)
     thickness = CLOTH_THICKNESS_M[category]
     verts = garment.vertices(world)
-    xy = verts[:, :2]
-    if folds is None:
-        try:
-            plan = _sample_folds(xy, garment.mesh.triangles, rng, 1 + int(rng.integers(2)))
-        except InvalidInput:
-            plan = _sample_folds(xy, garment.mesh.triangles, rng, 1)
-    else:
-        plan = _sample_folds(xy, garment.mesh.triangles, rng, folds)
-    shape, on_axis = folded_shape(verts, garment.mesh.triangles, plan, thickness)
+    plan = [_fitted_axis(verts, crease_of(mesh.triangles, moving),
+                         _placed_direction(direction, pose[2]), moving)
+            for (_, direction, _), moving in zip(local, sides, strict=True)]
+    shape, creases = folded_shape(verts, garment.mesh.triangles, plan, thickness)
     garment.reload(world, shape, "folded", collision_margin_m=thickness)
     truth = FoldedTruth(axes=[], top_layers=[], supports=[], thickness_m=thickness,
-                        folds=list(plan), spread=verts, garment=garment, world=world)
+                        folds=plan, spread=verts, garment=garment, world=world)
     for _, _, moving in plan:
         truth.supports.append(_pin_layer(world, garment, moving, thickness))
         truth.top_layers.append(moving)
     world.step(workspace.settle_steps // 4)
     now = garment.vertices(world)
-    truth.axes = [_axis_ends(now, ends, direction)
-                  for (_, direction, _), ends in zip(plan, on_axis, strict=True)]
+    truth.axes = [_axis_ends(now, crease, direction)
+                  for (_, direction, _), crease in zip(plan, creases, strict=True)]
     return truth
+
+
+ON_AXIS_M = 1e-7
+"""A vertex this near a meshed-in axis (in the mesh's frame) lies on it."""
+
+
+def _placed_direction(direction: npt.NDArray[np.float64], yaw: float
+                      ) -> npt.NDArray[np.float64]:
+    """A direction (2,) of the garment's frame in the world, the garment placed at ``yaw``
+    (rad), as ``outline_to_world`` turns it."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    out: npt.NDArray[np.float64] = np.asarray(direction, dtype=np.float64) @ np.array(
+        [[c, s], [-s, c]])
+    return out
+
+
+def _fitted_axis(vertices: Points3, crease: Indices, direction: npt.NDArray[np.float64],
+                 moving: Indices) -> FoldPlan:
+    """A fold of the settled cloth ``vertices`` (V, 3): the line fitted through its
+    ``crease`` vertices (the meshed-in axis, bent by the spawn's warp and the settling by a
+    few mm), pointing along ``direction`` (2,), and its ``moving`` vertices."""
+    xy = vertices[crease, :2]
+    centre = xy.mean(axis=0)
+    _, _, vt = np.linalg.svd(xy - centre, full_matrices=False)
+    fitted = vt[0] if float(vt[0] @ direction) >= 0 else -vt[0]
+    return centre, np.asarray(fitted, dtype=np.float64), moving
 
 
 def _axis_ends(vertices: Points3, on_axis: Indices, direction: npt.NDArray[np.float64]
                ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The two ends (3,) world metres of a fold's axis: of the vertices of its crease's strip
-    (``on_axis``, pressed against the axis; never empty), the furthest along ``direction``
-    (2,) either way, as they lie now (thesis §5.7 annotates the axis on "the outer side of
-    the garment boundary")."""
+    """The two ends (3,) world metres of a fold's axis: of its crease's vertices
+    (``on_axis``, on the axis; never empty), the furthest along ``direction`` (2,) either
+    way, as they lie now (thesis §5.7 annotates the axis on "the outer side of the garment
+    boundary")."""
     along = vertices[on_axis, :2] @ horizontal_unit(np.append(direction, 0.0))[:2]
     return vertices[on_axis[np.argmin(along)]], vertices[on_axis[np.argmax(along)]]
 
@@ -663,8 +809,12 @@ def top_layer_mask(
 
     ``garment_mask``: (H, W) the garment's pixels (segmentation); ``vertices``: (V, 3) the
     cloth's current vertices, world metres; ``triangles``: (T, 3) its mesh. A top layer's
-    mask is its triangles (all three vertices in the layer) projected and filled, within the
-    garment mask: a top layer lies on top, so nothing of the garment hides it.
+    mask is its triangles (all three vertices in the layer or on its crease) projected and
+    filled, within the garment mask: a top layer lies on top, so nothing of the garment
+    hides it. The crease's vertices belong to both layers; without the triangles between
+    them and the layer, the mask fell a mesh edge (~3 cm) short of the axis (measured: 56 of
+    the 195 data-set samples then failed on the layers, against 27 before the axes were
+    meshed in).
     """
     h, w = garment_mask.shape
     world_to_camera = np.linalg.inv(frame.camera_to_world)
@@ -676,7 +826,9 @@ def top_layer_mask(
     fixed = np.round(px * 16).astype(np.int32)
     masks: list[Mask] = []
     for top in truth.top_layers:
-        tris = triangles[np.all(np.isin(triangles, top), axis=1)]
+        layer = np.isin(triangles, top)
+        edge = np.isin(triangles, crease_of(triangles, top))
+        tris = triangles[np.all(layer | edge, axis=1) & np.any(layer, axis=1)]
         img = np.zeros((h, w), dtype=np.uint8)
         cv2.fillPoly(img, list(fixed[tris]), 1, lineType=cv2.LINE_8, shift=4)
         masks.append(img.astype(bool) & garment_mask)

@@ -4,11 +4,17 @@ Cloth simulates well only on evenly sized triangles without slivers, so the outl
 by Shewchuk's Triangle (the ``triangle`` package) with a minimum angle and a maximum area,
 the boundary kept as segments. Triangle keeps the input vertices first and in order, so
 polygon vertex i is mesh vertex i and the outline's landmark indices stay valid.
+
+Straight *chords* (a folded scene's fold axes) can be meshed in as segments too: every
+vertex on such a line then lies exactly on it and no triangle crosses it, so a fold along it
+mirrors whole triangles (an isometry) instead of squeezing the triangles the axis cuts.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +31,12 @@ Triangles = npt.NDArray[np.int32]  # (T,3) vertex indices, counter-clockwise see
 # the mean triangle ends up smaller than the bound; start from this ratio and correct it.
 _MEAN_TO_MAX_AREA = 0.6
 _AREA_PASSES = 4
+_ON_CORNER = 1e-9
+"""A line crossing an edge this near (in the edge's parameter) one of its ends crosses at
+that corner: no new vertex."""
+
+Chord = tuple[npt.ArrayLike, npt.ArrayLike]
+"""A straight line: a point (2,) and a direction (2,), metres, in the outline's frame."""
 
 
 @dataclass(frozen=True)
@@ -47,18 +59,25 @@ class ClothMesh:
 
 
 def mesh_outline(
-    outline: Outline, target_vertices: int = 600, min_angle_deg: float = 30.0
+    outline: Outline,
+    target_vertices: int = 600,
+    min_angle_deg: float = 30.0,
+    *,
+    chords: Sequence[Chord] = (),
 ) -> ClothMesh:
     """Meshes ``outline`` into about ``target_vertices`` vertices (within a few per cent).
 
     No triangle angle is below ``min_angle_deg`` except where the outline's own corner is
     sharper. Returns a ClothMesh whose first N vertices are ``outline.polygon`` (N,2).
+    ``chords``: straight lines whose parts inside the outline are meshed as constrained
+    segments (a non-convex outline may hold several parts of one line): the points where a
+    line crosses the boundary follow the polygon's vertices, then Triangle's own.
     """
     polygon = np.asarray(outline.polygon, dtype=np.float64)
     n = len(polygon)
     if target_vertices < n:
         raise ValueError(f"target_vertices={target_vertices} is below the {n} outline vertices")
-    segments = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1)
+    points, segments = _planar_graph(polygon, chords)
     area = abs(signed_area(polygon))
     # V vertices make about 2V triangles of mean area area / 2V.
     max_area = area / (2.0 * target_vertices) / _MEAN_TO_MAX_AREA
@@ -66,7 +85,7 @@ def mesh_outline(
     for _ in range(_AREA_PASSES):
         # p: keep the segments; q: minimum angle; a: maximum area; Q: quiet.
         result = triangle.triangulate(
-            {"vertices": polygon, "segments": segments}, f"pq{min_angle_deg:g}a{max_area:.12f}Q"
+            {"vertices": points, "segments": segments}, f"pq{min_angle_deg:g}a{max_area:.12f}Q"
         )
         count = len(result["vertices"])
         if best is None or abs(count - target_vertices) < abs(
@@ -90,6 +109,74 @@ def mesh_outline(
         landmarks=dict(outline.landmarks),
         boundary=boundary_loop(triangles, start=0),
     )
+
+
+def _planar_graph(polygon: npt.NDArray[np.float64], chords: Sequence[Chord]
+                  ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """Triangle's input for ``polygon`` (N,2) with ``chords``: the vertices (N+M,2), the
+    polygon's first, then where the chords cross its boundary, and the segments (S,2): the
+    boundary, split at those crossings, and each chord's parts inside the polygon."""
+    n = len(polygon)
+    extra: list[npt.NDArray[np.float64]] = []
+    on_edge: list[list[tuple[float, int]]] = [[] for _ in range(n)]  # (t along it, vertex)
+    chord_segments: list[tuple[int, int]] = []
+    for point, direction in chords:
+        a = np.asarray(point, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / float(np.linalg.norm(d))
+        crossings: dict[int, float] = {}  # vertex -> position along the line
+        for i in range(n):
+            p0, p1 = polygon[i], polygon[(i + 1) % n]
+            e = p1 - p0
+            denom = d[0] * e[1] - d[1] * e[0]
+            if abs(denom) < 1e-15:  # parallel: it crosses at the neighbouring edges' ends
+                continue
+            w = p0 - a
+            t = (d[0] * w[1] - d[1] * w[0]) / -denom  # along the edge, 0 at p0
+            if t < -_ON_CORNER or t >= 1.0 - _ON_CORNER:
+                continue  # t ~ 1 is the next edge's t ~ 0
+            if t <= _ON_CORNER:
+                vertex = i
+            else:
+                vertex = n + len(extra)
+                extra.append(p0 + t * e)
+                on_edge[i].append((t, vertex))
+            crossings[vertex] = float((p0 + max(t, 0.0) * e - a) @ d)
+        order = sorted(crossings, key=crossings.__getitem__)
+        xy = np.concatenate([polygon, *[x[None] for x in extra]]) if extra else polygon
+        for u, v in itertools.pairwise(order):
+            # Between consecutive crossings the line is either inside or outside; a line
+            # touching a corner from outside crosses twice in one place.
+            mid = 0.5 * (xy[u] + xy[v])
+            if float(np.linalg.norm(xy[u] - xy[v])) > 1e-9 and _inside(polygon, mid):
+                chord_segments.append((u, v))
+    boundary: list[tuple[int, int]] = []
+    for i in range(n):
+        chain = [i, *[v for _, v in sorted(on_edge[i])], (i + 1) % n]
+        boundary += list(itertools.pairwise(chain))
+    points = np.concatenate([polygon, np.asarray(extra).reshape(-1, 2)])
+    return points, np.asarray(boundary + chord_segments, dtype=np.int64)
+
+
+def _inside(polygon: npt.NDArray[np.float64], xy: npt.NDArray[np.float64]) -> bool:
+    """Whether ``xy`` (2,) lies inside ``polygon`` (N,2) (even-odd ray casting)."""
+    x, y = float(xy[0]), float(xy[1])
+    px, py = polygon[:, 0], np.asarray(polygon[:, 1])
+    qx, qy = np.roll(px, -1), np.roll(py, -1)
+    straddles = (py > y) != (qy > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross_x = px + (y - py) * (qx - px) / (qy - py)
+    return bool(np.count_nonzero(straddles & (x < cross_x)) % 2)
+
+
+def on_line(vertices: npt.NDArray[np.float64], point: npt.ArrayLike,
+            direction: npt.ArrayLike, tolerance_m: float = 1e-7) -> npt.NDArray[np.int64]:
+    """(K,) the indices of the ``vertices`` (V,2+) whose xy lie on the line (``point`` (2,),
+    ``direction`` (2,)): those of a chord meshed in, in the mesh's own frame."""
+    d = np.asarray(direction, dtype=np.float64)
+    normal = np.array([-d[1], d[0]]) / float(np.linalg.norm(d))
+    dist = (np.asarray(vertices)[:, :2] - np.asarray(point, dtype=np.float64)) @ normal
+    return np.flatnonzero(np.abs(dist) <= tolerance_m).astype(np.int64)
 
 
 def bbox_uv(xy: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

@@ -110,6 +110,10 @@ class SimWorkspace(Workspace):
             arm.open_gripper()
         if self.folded is not None:
             self.folded.release()
+            if self.folded.let_go in self.world.let_go_hooks:
+                self.world.let_go_hooks.remove(self.folded.let_go)
+            if self.folded.after_command in self.world.command_hooks:
+                self.world.command_hooks.remove(self.folded.after_command)
             self.folded = None
         if self.pile is not None:
             self.pile.release()
@@ -148,6 +152,10 @@ class SimWorkspace(Workspace):
             # The layers' pins hold each top layer at the cloth's thickness; a grasp of one
             # (the unfolding) frees that one to be lifted.
             self.world.grasp_hooks.append(self.folded.grasped)
+            # A freed layer let go of folded over is pinned again, before the crease memory
+            # (which leaves a pinned cloth's rest shape alone) could set it sunk.
+            self.world.let_go_hooks.insert(0, self.folded.let_go)
+            self.world.command_hooks.insert(0, self.folded.after_command)
         elif scenario is Scenario.PILE:
             from adapters.sim.pile import lay_out_pile
 
@@ -304,6 +312,17 @@ class SimWorkspace(Workspace):
             outline, mesh = self.garment_shape(category, rng)
         else:
             outline, mesh, params = self.item_shape(category, item)
+        garment, _ = self.spawn_shape(category, outline, mesh, params, rng, warp_m=warp_m,
+                                      height_m=height_m, centre_sigma_m=centre_sigma_m)
+        return garment
+
+    def spawn_shape(self, category: GarmentCategory, outline: Outline, mesh: ClothMesh,
+                    params: ClothParams | None, rng: np.random.Generator, *, warp_m: float,
+                    height_m: float = 0.01, centre_sigma_m: float = 0.03
+                    ) -> tuple[SimGarment, tuple[float, float, float]]:
+        """Spawn a garment of this ``outline`` and ``mesh`` (its material ``params``, else
+        drawn) flat in a random pose that fits the field; the garment and its pose (x, y,
+        yaw), which places the mesh's frame in the world (``outline_to_world``)."""
         yaw = self._fitting_yaw(outline.polygon, rng)
         pose = (float(rng.normal(0, centre_sigma_m)), float(rng.normal(0.0, centre_sigma_m)),
                 yaw)
@@ -311,7 +330,7 @@ class SimWorkspace(Workspace):
                                 height_m=height_m, warp_m=warp_m, name=category.value,
                                 mesh=mesh, outline=outline, params=params)
         self.garments.append(garment)
-        return garment
+        return garment, pose
 
     def _fitting_yaw(self, polygon: npt.NDArray[np.float64], rng: np.random.Generator
                      ) -> float:

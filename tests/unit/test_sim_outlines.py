@@ -12,6 +12,7 @@ from adapters.sim.meshing import (
     edge_length_stats,
     mesh_outline,
     min_angle_deg,
+    on_line,
     triangle_angles_deg,
     write_obj,
 )
@@ -215,3 +216,64 @@ def test_obj_round_trip(tmp_path: Path, meshes: dict) -> None:
     assert faces.min() == 0
     coords = np.array([[float(c) for c in line.split()[1:]] for line in v])
     np.testing.assert_allclose(coords, m.vertices, atol=1e-6)
+
+
+def _crossing(mesh: ClothMesh, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(T,) whether each triangle has vertices strictly on both sides of the line."""
+    normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
+    dist = (mesh.vertices[:, :2] - point) @ normal
+    side = np.where(np.abs(dist) <= 1e-7, 0.0, np.sign(dist))[mesh.triangles]
+    return np.asarray((side.max(axis=1) > 0) & (side.min(axis=1) < 0))
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_chords_are_meshed_in_as_lines_of_vertices(category: GarmentCategory) -> None:
+    # A folded scene's fold axes: meshed in, no triangle crosses them.
+    for seed in range(5):
+        o = sample_outline(category, np.random.default_rng(seed))
+        centre = o.polygon.mean(axis=0)
+        _, _, vt = np.linalg.svd(o.polygon - centre)
+        across = vt[1]  # along the short dimension: the line crosses the long one
+        extent = float(np.ptp((o.polygon - centre) @ vt[0]))
+        chords = [(centre + s * 0.2 * extent * vt[0], across + s * 0.2 * vt[0])
+                  for s in (-1.0, 1.0)]
+        m = mesh_outline(o, chords=chords)
+        n = len(o.polygon)
+        np.testing.assert_array_equal(m.vertices[:n, :2], o.polygon)
+        assert m.landmarks == o.landmarks
+        assert abs(len(m.vertices) - 600) <= 0.05 * 600, len(m.vertices)
+        for point, direction in chords:
+            assert not _crossing(m, point, direction).any()
+            assert len(on_line(m.vertices, point, direction)) >= 5
+        interior = ~np.isin(m.triangles, m.boundary).any(axis=1)
+        assert triangle_angles_deg(m)[interior].min() >= 28.0
+        assert signed_area(m.vertices[m.boundary, :2]) < 0
+
+
+def test_a_line_across_both_legs_is_meshed_in_as_two_chords() -> None:
+    o = sample_outline(GarmentCategory.PANTS, np.random.default_rng(0))
+    legs = o.polygon[[o.landmarks["right-leg-outer"], o.landmarks["left-leg-outer"]]]
+    crotch = o.polygon[o.landmarks["crotch"]]
+    point = 0.5 * (legs.mean(axis=0) + crotch)  # halfway down the legs
+    direction = legs[1] - legs[0]
+    m = mesh_outline(o, chords=[(point, direction)])
+    on = on_line(m.vertices, point, direction)
+    boundary = np.intersect1d(on, m.boundary)
+    assert len(boundary) == 4  # in and out of each leg
+    assert not _crossing(m, point, direction).any()
+    # Nothing of the mesh lies on the line between the legs.
+    d = direction / np.linalg.norm(direction)
+    along = np.sort((m.vertices[on, :2] - point) @ d)
+    gap = float(np.max(np.diff(along)))
+    assert gap > 2 * float(np.median(np.diff(along)))
+
+
+def test_a_chord_through_outline_corners_adds_no_vertex_there() -> None:
+    o = sample_outline(GarmentCategory.TOWEL, np.random.default_rng(4))
+    a, c = o.polygon[0], o.polygon[2]  # a diagonal, corner to corner
+    m = mesh_outline(o, chords=[(a, c - a)])
+    on = on_line(m.vertices, a, c - a)
+    assert {0, 2} <= set(on.tolist())
+    assert not _crossing(m, a, c - a).any()
+    # No new point where the line crosses the outline: those are its corners.
+    assert len(np.intersect1d(on, m.boundary)) == 2
