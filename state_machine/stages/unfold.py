@@ -60,6 +60,7 @@ from domain.errors import (
 )
 from domain.frames import Intrinsics, RgbdFrame, Transform
 from domain.jobs import Measurement, Scenario, Stage
+from domain.motion import Trajectory
 from domain.outcomes import StageOutcome
 from domain.perception.contour import Mask
 from domain.perception.folded_layers import FoldedLayers, perceive_folded
@@ -67,6 +68,7 @@ from domain.perception.overlay import draw_fold_overlay, encode_png
 from domain.perception.projection import pixels_to_table
 from domain.perception.segmentation import segment
 from domain.perception.spread_pose import SpreadPerception
+from domain.planning.fold_motion import ArmFold
 from domain.planning.look_down import look_at_garment, pose_matrix, tool_pose_for
 from domain.planning.unfold_plans import (
     HOLD_CLEARANCE_M,
@@ -85,7 +87,7 @@ from state_machine.stages.arm_moves import (
     Timer,
     make_safe,
     move,
-    plan_part,
+    part_plans,
     plan_parts,
     record_rest,
     to_rest,
@@ -347,6 +349,10 @@ class UnfoldStage:
                     hold = hold_part(holder, hold_xy[h], delta_m)
                     try:
                         motion = plan_parts(ctx, [pull, hold])
+                        # The pulling hand goes down beside the holding one, standing.
+                        ctx.cell.require_planner().check_together(
+                            {pull.arm: motion.plans[pull.arm]["down"],
+                             hold.arm: motion.plans[hold.arm]["fold"]})
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue
@@ -377,7 +383,7 @@ class UnfoldStage:
         ctx.checkpoint()
         t0 = time.perf_counter()
         try:
-            motion.plans[pull.arm] = plan_part(ctx, pull)
+            motion.plans[pull.arm] = self._pull_beside(ctx, pull, hold.arm, held)
         finally:
             timer.planning_s += time.perf_counter() - t0
         steps = motion.plans[pull.arm]
@@ -396,6 +402,26 @@ class UnfoldStage:
         ctx.checkpoint()
         move(ctx, motion.step("retreat"), timer, "retreat")
         to_rest(ctx, state, timer, [pull.arm, hold.arm])
+
+    def _pull_beside(self, ctx: StageContext, pull: ArmFold, holder: str,
+                     held: dict[str, Trajectory]) -> dict[str, Trajectory]:
+        """The pulling arm's motion, planned with the holding arm standing at its hold
+        (``held``), at the first orientation whose descent and pull, run beside it
+        (``check_together`` with the hold's standing trajectory), keep clear of it: a
+        descent is a straight line the planner does not route around the other hand, and
+        two hands a few centimetres apart met there (the simulated cell, seeds 111-112)."""
+        planner = ctx.cell.require_planner()
+        error: FoldcellError | None = None
+        for plans in part_plans(ctx, pull):
+            try:
+                for step in ("down", "fold"):
+                    planner.check_together({pull.arm: plans[step], holder: held["fold"]})
+            except PlanningFailed as exc:
+                error = exc
+                continue
+            return plans
+        raise UnfoldFailed("planning", "the pulling hand cannot get down beside the holding "
+                           f"one: {error.message if error else 'no orientation plans'}")
 
     # -- artifacts ----------------------------------------------------------------------------
 

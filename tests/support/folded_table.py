@@ -49,6 +49,7 @@ class FoldedTable(Planner, ArmGroup):
         self.paths: dict[int, list[Pose]] = {}
         self.tool = dict.fromkeys(arms, HOME_TCP)
         self.low_plans_fail = False  # no way down to the cloth plans (scripted)
+        self.hands_meet = False  # two arms' trajectories run together always meet (scripted)
         self.closed_at: list[tuple[str, tuple[float, float, float]]] = []
         self._carried = False
         self.folded = folded
@@ -121,7 +122,8 @@ class FoldedTable(Planner, ArmGroup):
         return self._trajectory(arm, waypoints)
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:
-        return None
+        if self.hands_meet and len(trajectories) > 1:
+            raise PlanningFailed("the left and right arms would meet (scripted)")
 
     # -- ArmGroup and the physics of unfolding -----------------------------------------------
 

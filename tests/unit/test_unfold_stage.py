@@ -140,3 +140,13 @@ def test_a_grasp_that_missed_is_not_tried_again_in_the_next_attempt(perception):
     second = run.world.closed_at[-1][1]
     assert np.hypot(first[0] - second[0], first[1] - second[1]) > MISSED_RADIUS_M
     assert len(run.saved["missed"]) == 2
+
+
+def test_hands_that_would_meet_are_a_planning_failure_and_nothing_moves_down(perception):
+    run = Run(perception)
+    run.world.hands_meet = True
+    outcome = run.attempt()
+    assert (outcome.kind, outcome.code) == (OutcomeKind.RETRY, "unfold_failed")
+    assert outcome.measurements["cause"] == "planning"
+    assert run.world.closed_at == []
+    assert run.world.folded
