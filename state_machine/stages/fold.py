@@ -25,7 +25,6 @@ an arm that cannot get back to rest, which would hide the garment from the camer
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -70,6 +69,7 @@ from state_machine.stages.arm_moves import (
     to_rest,
     together,
 )
+from state_machine.stages.shipped_perception import shipped_perception
 
 CAMERA = "top"
 LAYER_LIFT_M = 0.005
@@ -81,11 +81,6 @@ MAX_VERTEX_OFFSET_M = 0.10
 distance of where the fold should have put it (the restricted matching of §4.5); a fold
 that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
 grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
-@functools.cache
-def _shipped() -> SpreadPerception:
-    return SpreadPerception.shipped()
-
-
 @dataclass(frozen=True)
 class _View:
     """One top view and what the perception made of it."""
@@ -107,7 +102,7 @@ class FoldStage:
         self.cloth_moved = False  # whether this attempt's motion has taken hold of the cloth
 
     def run(self, ctx: StageContext) -> StageOutcome:
-        perception = ctx.settings.perception or _shipped()
+        perception = ctx.settings.perception or shipped_perception()
         state: dict[str, Any] = dict(ctx.saved)
         timer = Timer()
         self.cloth_moved = False

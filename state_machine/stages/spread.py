@@ -15,7 +15,6 @@ lies as spread as its unfolding left it.
 
 from __future__ import annotations
 
-import functools
 import time
 
 from domain.errors import PerceptionFailed
@@ -24,23 +23,19 @@ from domain.outcomes import StageOutcome
 from domain.perception.contour import garment_contour
 from domain.perception.overlay import draw_fold_overlay, encode_png
 from domain.perception.segmentation import segment
-from domain.perception.spread_pose import SpreadPerception, fit_models
+from domain.perception.spread_pose import fit_models
 from state_machine.context import StageContext
 from state_machine.registry import StageRegistry
+from state_machine.stages.shipped_perception import shipped_perception
 
 CAMERA = "top"
-
-
-@functools.cache
-def _shipped() -> SpreadPerception:
-    return SpreadPerception.shipped()
 
 
 class SpreadStage:
     """The ``spread`` stage's handler (see the module's docs)."""
 
     def run(self, ctx: StageContext) -> StageOutcome:
-        perception = ctx.settings.perception or _shipped()
+        perception = ctx.settings.perception or shipped_perception()
         frame = ctx.cell.camera(CAMERA).capture()
         t0 = time.perf_counter()
         mask = segment(frame.rgb, perception.background)

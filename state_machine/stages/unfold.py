@@ -40,7 +40,6 @@ is not being unfolded).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import time
 from collections.abc import Sequence
@@ -92,6 +91,7 @@ from state_machine.stages.arm_moves import (
     record_rest,
     to_rest,
 )
+from state_machine.stages.shipped_perception import shipped_perception
 
 TOP_CAMERA = "top"
 MAX_UNFOLDINGS = 4
@@ -118,11 +118,6 @@ class UnfoldFailed(FoldcellError):
     def __init__(self, cause: str, message: str) -> None:
         super().__init__(f"{cause}: {message}")
         self.cause = cause
-
-
-@functools.cache
-def _shipped() -> SpreadPerception:
-    return SpreadPerception.shipped()
 
 
 @dataclass(frozen=True)
@@ -153,7 +148,7 @@ class UnfoldStage:
 
     def run(self, ctx: StageContext) -> StageOutcome:
         self._looks = 0
-        perception = ctx.settings.perception or _shipped()
+        perception = ctx.settings.perception or shipped_perception()
         state: dict[str, Any] = dict(ctx.saved)
         timer = Timer()
         try:
