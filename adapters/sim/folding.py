@@ -491,7 +491,7 @@ class FoldedTruth:
         cloth pinned and leaves its rest shape alone."""
         world, garment = self.world, self.garment
         if (cloth != garment.body or not self.freed or not world.connected
-                or _held_by_arm(world, cloth)):
+                or world.held_by_gripper(cloth)):
             return
         now = garment.vertices(world)
         again = [k for k in self.freed if folded_over(now, self.spread, garment.mesh.triangles,
@@ -554,12 +554,6 @@ def folded_over(vertices: Points3, spread: Points3, triangles: npt.NDArray[np.in
     below = surface_below(vertices, triangles, moving, moving)
     over = ~np.isnan(below) & (vertices[moving, 2] >= np.nan_to_num(below) - thickness_m)
     return bool(np.mean((dist > 0) & over) > FOLDED_OVER_SHARE)
-
-
-def _held_by_arm(world: SimWorld, cloth: int) -> bool:
-    """Whether a gripper holds ``cloth``. ``SimWorld.anchored`` counts the layers' pins too,
-    and the world has no public word for a gripper's hold alone."""
-    return cloth in world._holders()
 
 
 def _pin_layer(world: SimWorld, garment: SimGarment, layer: Indices, thickness_m: float

@@ -310,6 +310,11 @@ class SimWorld:
         """Whether any anchor holds ``cloth``."""
         return cloth in self._anchors.values()
 
+    def held_by_gripper(self, cloth: int) -> bool:
+        """Whether a gripper holds ``cloth`` (its anchors to an arm; pins to the world, such
+        as a folded layer's, do not count)."""
+        return cloth in self._holders()
+
     def let_go(self, cloth: int) -> None:
         """A gripper has let go of ``cloth``: run the let-go hooks if nothing else holds it."""
         if cloth in self.cloths and not self.anchored(cloth):
