@@ -215,7 +215,8 @@ def _hold_bottom(sim: SimCell, truth: folding.FoldedTruth, arm: str) -> None:
                    "and tents up beside its crease, friction holding the rest: 99th "
                    "percentile 27.0 mm, 7.3 % of the vertices above 15 mm with the meshed-in "
                    "axis; 15.3 mm, 1.2 % with the old squeezed crease, whose springs pushed "
-                   "the layer out", strict=False)
+                   "the layer out (strict: a fix makes it pass, and the mark must go)",
+                   strict=True)
 def test_a_layer_unfolded_by_a_gripper_lies_flat_beside_the_other_fold(sim):
     # The unfolding (thesis §5.6) in the large: one hand holds the bottom layer, the other
     # lays the top one back over its axis along a g-fold.
