@@ -232,10 +232,11 @@ class FoldScorer(EventNotifier):
                  workspace: RecordingWorkspace) -> None:
         self.repo, self.sim, self.workspace = repo, sim, workspace
         self.ious: dict[int, float] = {}
+        self.still_folded: list[float] | None = None
 
     def reset(self) -> None:
         self.ious = {}
-        self.still_folded: list[float] | None = None
+        self.still_folded = None
 
     def notify(self, job_id: str | None) -> None:
         if job_id is None:
@@ -262,16 +263,14 @@ class FoldScorer(EventNotifier):
             status = self.repo.get(job_id).status
         except FoldcellError:
             return
-        if status not in (JobStatus.SPREAD, JobStatus.FOLD) or self.still_folded is not None:
-            if status is JobStatus.FOLD and self.workspace.start is None:
-                self.workspace.start = garment_start(self.sim)
+        if status not in (JobStatus.SPREAD, JobStatus.FOLD):
             return
         truth = self.workspace.folded
-        assert truth is not None
-        garment = self.sim.workspace.garments[0]
-        self.still_folded = layers_folded(garment.vertices(self.sim.world),
-                                          garment.mesh.triangles, truth.top_layers)
-        if status is JobStatus.FOLD:
+        if truth is not None and self.still_folded is None:
+            garment = self.sim.workspace.garments[0]
+            self.still_folded = layers_folded(garment.vertices(self.sim.world),
+                                              garment.mesh.triangles, truth.top_layers)
+        if status is JobStatus.FOLD and self.workspace.start is None:
             self.workspace.start = garment_start(self.sim)
 
     def per_fold(self) -> list[float | None]:

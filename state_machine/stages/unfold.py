@@ -135,9 +135,10 @@ class _Look:
         return out
 
     @property
-    def distance_m(self) -> float:
-        """The camera's height above the table (m)."""
-        return float(self.frame.camera_to_world[2, 3])
+    def px_per_m(self) -> float:
+        """Pixels a metre on the table spans in this view (the camera looks down from its
+        height above the table)."""
+        return self.frame.intrinsics.fx / float(self.frame.camera_to_world[2, 3])
 
 
 class UnfoldStage:
@@ -185,9 +186,12 @@ class UnfoldStage:
         for pulls in itertools.count():
             look = self._look(ctx, perception, state, timer)
             found = look.found
-            state["mu_b_mm"] = round(found.heights.mu_bottom_mm, 2)
-            state["sigma_mm"] = round(found.heights.sigma_mm, 2)
             state["camera"] = look.camera
+            if found.top_layers:
+                # The layers' heights as measured where there were layers: on a garment
+                # lying spread, the tied means (eq. 5.11) have no second layer to tell Δ by.
+                state["mu_b_mm"] = round(found.heights.mu_bottom_mm, 2)
+                state["sigma_mm"] = round(found.heights.sigma_mm, 2)
             done = int(state.get("unfoldings", 0))
             if not found.top_layers:
                 self._store(ctx, look, None, (), (), f"no folded layer left after {done}")
@@ -256,15 +260,8 @@ class UnfoldStage:
         (``look_at_garment``), or None when the arm cannot get there. The other arms go
         back to rest first, out of its view."""
         camera = ctx.cell.camera(f"{arm}-wrist")
-        mount = self._mount(ctx, state, arm)
-        probe = state.get("wrist_size", {}).get(arm)
-        if probe is None:
-            first = camera.capture()
-            probe = [first.rgb.shape[1], first.rgb.shape[0], first.intrinsics.fx,
-                     first.intrinsics.fy, first.intrinsics.cx, first.intrinsics.cy]
-            state.setdefault("wrist_size", {})[arm] = probe
-        intrinsics = Intrinsics(fx=probe[2], fy=probe[3], cx=probe[4], cy=probe[5])
-        view = look_at_garment(xy, intrinsics, (int(probe[0]), int(probe[1])))
+        mount, intrinsics, size = self._wrist(ctx, state, arm)
+        view = look_at_garment(xy, intrinsics, size)
         goal = tool_pose_for(view.camera_to_world(), mount)
         planner = ctx.cell.require_planner()
         others = [a for a in sorted(ctx.cell.arms) if a != arm]
@@ -284,16 +281,25 @@ class UnfoldStage:
         ctx.checkpoint()
         return camera.capture()
 
-    def _mount(self, ctx: StageContext, state: dict[str, Any], arm: str) -> Transform:
-        """(4, 4) where ``arm``'s wrist camera sits in its tool's frame, from one capture
-        and the tool pose at that moment (kept: it is fixed to the hand)."""
-        mounts = state.setdefault("mounts", {})
-        if arm not in mounts:
+    def _wrist(self, ctx: StageContext, state: dict[str, Any], arm: str
+               ) -> tuple[Transform, Intrinsics, tuple[int, int]]:
+        """``arm``'s wrist camera: where it sits in its tool's frame (4, 4), its intrinsics
+        and its image's (width, height), from one capture and the tool pose at that moment
+        (kept in ``state``: the camera is fixed to the hand)."""
+        wrists = state.setdefault("wrists", {})
+        if arm not in wrists:
             frame = ctx.cell.camera(f"{arm}-wrist").capture()
             tool = pose_matrix(ctx.cell.arm(arm).state().tcp)
-            mounts[arm] = (np.linalg.inv(tool) @ frame.camera_to_world).round(6).tolist()
-        out: Transform = np.asarray(mounts[arm], dtype=np.float64)
-        return out
+            k = frame.intrinsics
+            wrists[arm] = {
+                "mount": (np.linalg.inv(tool) @ frame.camera_to_world).round(6).tolist(),
+                "intrinsics": [k.fx, k.fy, k.cx, k.cy],
+                "size": [int(frame.rgb.shape[1]), int(frame.rgb.shape[0])]}
+        known = wrists[arm]
+        fx, fy, cx, cy = (float(v) for v in known["intrinsics"])
+        width, height = (int(v) for v in known["size"])
+        return (np.asarray(known["mount"], dtype=np.float64),
+                Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy), (width, height))
 
     # -- planning -----------------------------------------------------------------------------
 
@@ -312,11 +318,11 @@ class UnfoldStage:
         layer = found.top_layers[found.chosen].mask
         try:
             grasps = grasp_candidates(layer, found.mask, found.axis,
-                                      tie_px=TIE_M * look.frame.intrinsics.fx / look.distance_m)
+                                      tie_px=TIE_M * look.px_per_m)
         except InvalidInput as exc:
             raise UnfoldFailed("detection", exc.message) from exc
-        clearance_px = HOLD_CLEARANCE_M * look.frame.intrinsics.fx / look.distance_m
-        holds = hold_candidates(found.top, found.mask, found.axis, clearance_px)
+        holds = hold_candidates(found.top, found.mask, found.axis,
+                                HOLD_CLEARANCE_M * look.px_per_m)
         if len(holds) == 0:
             raise UnfoldFailed("planning", "the bottom layer has no room to hold it down "
                                f"{HOLD_CLEARANCE_M * 100:.0f} cm clear of the top layer")
@@ -344,10 +350,10 @@ class UnfoldStage:
                     hold = hold_part(holder, hold_xy[h], delta_m)
                     try:
                         motion = plan_parts(ctx, [pull, hold])
-                        # The pulling hand goes down beside the holding one, standing.
-                        ctx.cell.require_planner().check_together(
-                            {pull.arm: motion.plans[pull.arm]["down"],
-                             hold.arm: motion.plans[hold.arm]["fold"]})
+                        # plan_parts checked the pulls and retreats together; the descent
+                        # runs beside the holding hand standing too.
+                        _check_beside(ctx, pull.arm, motion.plans[pull.arm], hold.arm,
+                                      motion.plans[hold.arm], ("down",))
                     except (PlanningFailed, IkFailed) as exc:
                         error = exc
                         continue
@@ -405,12 +411,10 @@ class UnfoldStage:
         (``check_together`` with the hold's standing trajectory), keep clear of it: a
         descent is a straight line the planner does not route around the other hand, and
         two hands a few centimetres apart met there (the simulated cell, seeds 111-112)."""
-        planner = ctx.cell.require_planner()
         error: FoldcellError | None = None
         for plans in part_plans(ctx, pull):
             try:
-                for step in ("down", "fold"):
-                    planner.check_together({pull.arm: plans[step], holder: held["fold"]})
+                _check_beside(ctx, pull.arm, plans, holder, held, ("down", "fold"))
             except PlanningFailed as exc:
                 error = exc
                 continue
@@ -437,6 +441,15 @@ class UnfoldStage:
         looks = self._looks = self._looks + 1
         ctx.store_artifact(f"unfold_a{ctx.attempt}_look{looks}.png", encode_png(image),
                            "image/png")
+
+
+def _check_beside(ctx: StageContext, puller: str, pulling: dict[str, Trajectory],
+                  holder: str, holding: dict[str, Trajectory], steps: Sequence[str]) -> None:
+    """Raise ``PlanningFailed`` when one of the pulling arm's ``steps`` would meet the
+    holding arm standing at its hold (the hold's one-pose ``fold`` trajectory)."""
+    planner = ctx.cell.require_planner()
+    for step in steps:
+        planner.check_together({puller: pulling[step], holder: holding["fold"]})
 
 
 def register(registry: StageRegistry) -> None:
