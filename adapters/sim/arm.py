@@ -236,6 +236,8 @@ class SimArm(Arm):
         caught = [(cloth, _one_per_layer(near, verts_of[cloth], self.world.cloth_rest.get(cloth),
                                          tcp)) for cloth, near in caught]
         self._drive_fingers(0.0)
+        # After the fingers' steps, or the cloth's springs would pull the vertex back.
+        _into_pinch(self.world, caught, tcp)
         for cloth, near in caught:
             for v in near:
                 self._anchors.append(self.world.anchor(cloth, int(v), body, PANDA_HAND_LINK))
@@ -277,6 +279,29 @@ SAME_LAYER_STRETCH = 1.5
 the laid-out cloth as they are now, plus :data:`SAME_LAYER_SLACK_M`; a fold brings together
 vertices that lay twice their distance from its crease apart."""
 SAME_LAYER_SLACK_M = 0.01
+
+
+def _into_pinch(world: SimWorld, caught: list[tuple[int, npt.NDArray[np.int64]]],
+                tcp: npt.NDArray[np.float64]) -> None:
+    """Move each caught vertex (per cloth, vertex indices) to the fingers' line: under the
+    tool centre ``tcp`` (3,) world m, at its own height.
+
+    An anchor holds a vertex where it lies relative to the hand, and the hand does not turn
+    as it folds, so a vertex caught beside the tool centre keeps its offset to the same side
+    all the way over the axis: one caught 1.5 cm outwards of it (the mesh's vertices are
+    3.5 cm apart, and a grasp 1 cm in from an edge catches the edge's vertex) landed 3 cm
+    short of its mirror image. Measured on seeds 66 and 73: every fold's folded layer laid
+    2.2-3.4 cm short of where its mirror image lies (beyond a layered fold's deliberate
+    allowance), the anchored vertex itself 2.5-3.7 cm short. Real fingers pinch the cloth
+    at their own line and the cloth turns about it, so the caught vertex is drawn in to
+    that line before it is anchored (cloth between the vertices is continuous: the patch a
+    vertex stands for spans the tool centre)."""
+    for cloth, near in caught:
+        if not len(near):
+            continue
+        vertices = world.cloth_vertices(cloth)
+        vertices[near, :2] = tcp[:2]
+        p.resetMeshData(cloth, vertices=vertices.tolist(), physicsClientId=world.cid)
 
 
 def _layers_crossed(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.int64],

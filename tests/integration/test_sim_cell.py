@@ -83,6 +83,32 @@ def test_a_gripper_closed_on_a_towel_corner_lifts_it(sim):
     assert sim.truth.landmarks_world()[name][2] < 0.05  # released, it falls back
 
 
+def test_a_gripper_closing_beside_the_cloths_vertex_holds_it_on_the_fingers_line(sim):
+    # The mesh's vertices are 3.5 cm apart; fingers closing 1.2 cm in from a corner pinch
+    # the cloth there, and carry it there, not 1.2 cm off (which a fold would turn into a
+    # layer landing 2.4 cm short of its mirror image).
+    sim.workspace.prepare(Scenario.SPREAD, ["towel"], 2)
+    corners = sim.truth.landmarks_world()
+    reachable = min(corners.values(), key=lambda c: abs(c[0] - 0.25) + abs(c[1] - 0.0))
+    name = next(n for n, c in corners.items() if c is reachable)
+    centre = np.mean(list(corners.values()), axis=0)
+    inward = (centre - reachable)[:2] / np.linalg.norm((centre - reachable)[:2])
+    x, y = (reachable[:2] + 0.012 * inward).tolist()
+    arm, planner = sim.arms["right"], sim.planner
+    assert arm.execute(planner.plan("right", Pose((x, y, 0.08), GRIPPER_DOWN))).completed
+    assert arm.execute(planner.cartesian("right", [Pose((x, y, 0.01), GRIPPER_DOWN)])).completed
+    assert np.linalg.norm(sim.truth.landmarks_world()[name][:2] - (x, y)) > 0.01
+    assert arm.close_gripper().holding
+    assert np.linalg.norm(sim.truth.landmarks_world()[name][:2] - (x, y)) < 0.003
+    assert arm.execute(planner.cartesian("right", [Pose((x, y, 0.2), GRIPPER_DOWN),
+                                                   Pose((x - 0.2, y, 0.2), GRIPPER_DOWN)])
+                       ).completed
+    sim.world.step(120)
+    tcp = np.array(arm.state().tcp.position)
+    assert np.linalg.norm(sim.truth.landmarks_world()[name][:2] - tcp[:2]) < 0.006
+    arm.open_gripper()
+
+
 def test_a_hanging_garment_hangs_from_the_gripper_in_view_of_the_hanging_camera(sim):
     sim.workspace.prepare(Scenario.HANGING, ["tshirt"], 4)
     held = sim.truth.grasped_point()
