@@ -21,6 +21,7 @@ import numpy.typing as npt
 from domain.errors import InvalidInput, PlanningFailed
 from domain.garments import GarmentCategory
 from domain.perception.folded_model import vertex_arcs
+from domain.planning.gfold import signed_distance
 
 Point = npt.NDArray[np.float64]
 """(2,) metres on the table plane."""
@@ -31,6 +32,10 @@ CROSSING_SLACK = 1e-6
 """How far past an edge's ends (a share of its length) a line still crosses it."""
 SIDE_FOLD_SHARE = 0.25
 """A top's side is folded in along an axis a quarter of the hem's width in from it."""
+TOP_GRASP_MIN_SHARE = 0.5
+"""A shirt's side, its sleeve folded along it, is held at the sleeve fold's end on the
+shoulders only where that lies at least this share of the bottom corner's distance from the
+side fold's axis; otherwise at the side seam's top."""
 SLEEVE_AXIS_DROP_M = 0.02
 """A long sleeve's fold axis meets the side seam this far below the armpit: through the
 armpit itself, rounding could leave the axis outside the body."""
@@ -301,8 +306,21 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
         else:
             held = _at(names, poly, top)
         inside = point + 0.5 * (seam_top - corner)  # a point of the axis inside the body
-        return _axis_across(names, poly, inside, seam_top - corner, corner, label,
+        fold = _axis_across(names, poly, inside, seam_top - corner, corner, label,
                             (corner, held))
+        if top is not None:
+            # The sleeve fold's crease slants in from the seam to the shoulders, and its end
+            # there may lie near the side fold's axis (of 40 sampled shirts, 9 had it under
+            # half the corner's distance from it, as near as 4 cm): a hand there carries
+            # little of the side over, and a perceived end a little further in lies on the
+            # axis (a simulated shirt's right side, held there, did not fold three times
+            # running, seed 69). The side is then held at its seam's top instead, as far
+            # from the axis as its bottom corner.
+            offset = signed_distance(np.stack([corner, held]), fold.start,
+                                     np.append(fold.direction, 0.0))
+            if offset[1] * np.sign(offset[0]) < TOP_GRASP_MIN_SHARE * abs(offset[0]):
+                fold = replace(fold, grasps=(corner, seam_top))
+        return fold
 
     return plan
 

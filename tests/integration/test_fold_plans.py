@@ -208,8 +208,14 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         seam_top = seam_end if seam_end in names else names[k % len(names)]
         assert _angle_deg(fold.direction, _at(names, poly, seam_top) - corner) < 1.0
         assert _off_axis(fold, corner) == pytest.approx(width / 4, abs=CM)
-        # Held at the side's two corners: the hem's and the top one the sleeve fold made.
-        assert np.allclose(fold.grasps, [corner, _at(names, poly, top)])
+        # Held at the side's two corners: the hem's and the top one the sleeve fold made,
+        # or the seam's top where that one lies nearer the axis than half the hem's corner
+        # (seeds 2 and 3: 5.1 and 4.3 cm against 12.8 and 12.0).
+        corner_off = _off_axis(fold, corner)
+        held = (_at(names, poly, top) if _off_axis(fold, _at(names, poly, top))
+                >= 0.5 * corner_off else _at(names, poly, seam_top))
+        assert np.allclose(fold.grasps, [corner, held])
+        assert _off_axis(fold, fold.grasps[1]) >= 0.5 * corner_off
         names, poly = _fold(names, poly, fold, s)
     _check_bottom_over_top(names, poly, plan_fold("shirt", 4, names, poly), 3)
 
