@@ -281,7 +281,9 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
 
     A shirt, its sleeves already folded along the sides, names its vertices otherwise: the
     side seam's upper end is the sleeve fold's end there (``armpit``), and the side is held
-    at its top corner, the sleeve fold's end on the shoulders (``top``), instead of a wrist.
+    at its top corner, the sleeve fold's end on the shoulders (``top``), instead of a wrist;
+    at the seam's top where that end was not fitted or lies near the axis
+    (:data:`TOP_GRASP_MIN_SHARE`).
     ``other``: the hem's other end (the other bottom corner, or the first side fold's end on
     the hem)."""
     armpit = armpit or f"{side}-armpit"
@@ -303,6 +305,14 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
         if top is None:
             held = _mid(_at(names, poly, f"{side}-sleeve-inner"),
                         _at(names, poly, f"{side}-sleeve-outer"))
+        elif top in names:
+            held = _at(names, poly, top)
+        elif armpit in names:
+            # The folded model drops a vertex left within 8° of straight: with the sleeve
+            # fold's end on the shoulders gone, the side is held at its seam's top, the
+            # sleeve fold's other end (seed 74's right side could not be planned at all,
+            # three times running). With both gone, no sleeve fold is seen: it fails.
+            held = seam_top
         else:
             held = _at(names, poly, top)
         inside = point + 0.5 * (seam_top - corner)  # a point of the axis inside the body

@@ -220,6 +220,21 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
     _check_bottom_over_top(names, poly, plan_fold("shirt", 4, names, poly), 3)
 
 
+def test_a_shirt_side_whose_shoulder_end_was_not_fitted_is_held_at_its_seams_top() -> None:
+    names, poly = _pose(GarmentCategory.SHIRT, 0)
+    for s in (1, 2):
+        names, poly = _fold(names, poly, plan_fold("shirt", s - 1, names, poly), s)
+    # The folded model drops a vertex it finds straight: here the sleeve fold's end on the
+    # shoulders, which the side fold is otherwise held at.
+    k = names.index("fold-1-end")
+    names, poly = names[:k] + names[k + 1:], np.delete(poly, k, axis=0)
+    fold = plan_fold("shirt", 2, names, poly)
+    assert np.allclose(fold.grasps, [_at(names, poly, "bottom-right"),
+                                     _at(names, poly, "fold-1-start")])
+    assert _off_axis(fold, fold.grasps[1]) == pytest.approx(_off_axis(fold, fold.grasps[0]),
+                                                            abs=CM)
+
+
 def cv2_contour(poly: np.ndarray) -> np.ndarray:
     return poly.astype(np.float32).reshape(-1, 1, 2)
 
