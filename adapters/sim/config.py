@@ -41,13 +41,15 @@ class SimConfig:
     # speed along Cartesian paths (descents, g-folds). Measured on a T-shirt's scene: the
     # arms lag their paths by 0.03 rad at 0.8 rad/s, 0.045 at 1.2, 0.06 at 1.6 (the Panda's
     # limit is 2.2); a towel's g-fold lands the same at 0.15 and 0.3 m/s. Three quarters of a
-    # T-shirt job's wall time went into these motions at 0.8 rad/s and 0.15 m/s. But a
-    # package of layers is not a towel: a shirt's last fold (bottom over top, seed 64) at
-    # 0.25 m/s dragged its anchors 3-5 cm behind the hands and turned the cloth under it by
-    # 27° (IoU 0.48); at 0.12 m/s 0.79. Spread jobs of seeds 60-79: 11 of 20 done at 0.12
-    # against 9 of 20 at 0.25, a T-shirt job 89-99 s.
+    # T-shirt job's wall time went into these motions at 0.8 rad/s and 0.15 m/s. A package
+    # of layers is not a towel: a shirt's last fold (seed 64) at 0.25 m/s dragged its anchors
+    # 3-5 cm behind the hands and turned the cloth under it by 27° (IoU 0.48; 0.79 at
+    # 0.12 m/s), and seeds 60-79 gave 11 / 20 at 0.12 against 9 / 20. But at 0.12 a towel
+    # job resumed after a fault in its first fold (tests/e2e/test_zenoh_cell.py) failed
+    # its second fold three times running ("did not take effect", nothing moved), which
+    # it passes at 0.25: not understood yet, so 0.25 stays.
     joint_speed_rad_s: float = 1.2
-    cartesian_speed_m_s: float = 0.12
+    cartesian_speed_m_s: float = 0.25
     gripper_grasp_radius_m: float = 0.015
     gripper_reach_m: float = 0.03
     # A garment let go of flat on the table keeps that shape as its rest shape: real fabric
