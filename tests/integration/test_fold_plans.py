@@ -12,7 +12,13 @@ from adapters.sim.outlines import sample_outline
 from domain.errors import PlanningFailed
 from domain.garments import LANDMARKS, GarmentCategory
 from domain.perception.folded_model import fold_polygon
-from domain.planning.fold_plans import Fold, fold_count, fold_options, plan_fold
+from domain.planning.fold_plans import (
+    TOP_GRASP_MIN_SHARE,
+    Fold,
+    fold_count,
+    fold_options,
+    plan_fold,
+)
 
 CM = 0.01
 
@@ -213,9 +219,9 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         # (seeds 2 and 3: 5.1 and 4.3 cm against 12.8 and 12.0).
         corner_off = _off_axis(fold, corner)
         held = (_at(names, poly, top) if _off_axis(fold, _at(names, poly, top))
-                >= 0.5 * corner_off else _at(names, poly, seam_top))
+                >= TOP_GRASP_MIN_SHARE * corner_off else _at(names, poly, seam_top))
         assert np.allclose(fold.grasps, [corner, held])
-        assert _off_axis(fold, fold.grasps[1]) >= 0.5 * corner_off
+        assert _off_axis(fold, fold.grasps[1]) >= TOP_GRASP_MIN_SHARE * corner_off
         names, poly = _fold(names, poly, fold, s)
     _check_bottom_over_top(names, poly, plan_fold("shirt", 4, names, poly), 3)
 
