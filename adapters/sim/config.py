@@ -44,12 +44,12 @@ class SimConfig:
     # T-shirt job's wall time went into these motions at 0.8 rad/s and 0.15 m/s. A package
     # of layers is not a towel: a shirt's last fold (seed 64) at 0.25 m/s dragged its anchors
     # 3-5 cm behind the hands and turned the cloth under it by 27° (IoU 0.48; 0.79 at
-    # 0.12 m/s), and seeds 60-79 gave 11 / 20 at 0.12 against 9 / 20. But at 0.12 a towel
-    # job resumed after a fault in its first fold (tests/e2e/test_zenoh_cell.py) failed
-    # its second fold three times running ("did not take effect", nothing moved), which
-    # it passes at 0.25: not understood yet, so 0.25 stays.
+    # 0.12 m/s), and seeds 60-79 gave 11 / 20 at 0.12 against 9 / 20. (A towel resumed
+    # after a fault in its first fold, tests/e2e/test_zenoh_cell.py, once failed at 0.12:
+    # the fold stage spent its attempts checking folds no gripper had held, fixed in
+    # state_machine/stages/fold.py; the slower motion only moved the fault's moment.)
     joint_speed_rad_s: float = 1.2
-    cartesian_speed_m_s: float = 0.25
+    cartesian_speed_m_s: float = 0.12
     gripper_grasp_radius_m: float = 0.015
     gripper_reach_m: float = 0.03
     # A garment let go of flat on the table keeps that shape as its rest shape: real fabric

@@ -99,7 +99,7 @@ class FoldStage:
     """The ``fold`` stage's handler (see the module's docs)."""
 
     def __init__(self) -> None:
-        self.cloth_moved = False  # whether this attempt's motion has taken hold of the cloth
+        self.cloth_moved = False  # whether the fold being made has taken hold of the cloth
 
     def run(self, ctx: StageContext) -> StageOutcome:
         perception = ctx.settings.perception or shipped_perception()
@@ -151,7 +151,10 @@ class FoldStage:
             fold, pending, motion = self._choose(ctx, options, view, timer)
             self._store_view(ctx, state, view, fold, f"fold {done + 1}: {fold.name}")
             ctx.progress(done / fold_count(category), f"fold {done + 1}: {fold.name}")
-            state["pending"] = pending  # before the arms move: the next view settles it
+            # Before the arms move: the next view settles it. ``grasped`` turns true once
+            # the grippers hold the cloth; a pending fold cut off before that never touched
+            # it, and the next view re-plans it without counting a failed check.
+            state["pending"] = {**pending, "grasped": False}
             ctx.save(state)
             self._fold(ctx, motion, timer, state)
 
@@ -278,6 +281,13 @@ class FoldStage:
         match."""
         pending = state.pop("pending")
         took = fold_took_effect(view.area, pending["area_before"], pending["area_after"])
+        # A record from before ``grasped`` was kept counts as grasped: checked, as it was.
+        if not took and not pending.get("grasped", True):
+            # Cut off (a crash, a lost device) before the grippers held the cloth: no motion
+            # of this fold touched it, so there is nothing to check; plan it again from
+            # this view, in this attempt.
+            ctx.save(state)
+            return None, view
         if not took:
             ctx.save(state)
             return (f"fold {pending['fold']} ({pending['name']}) did not take effect: "
@@ -326,12 +336,18 @@ class FoldStage:
                 steps = motion.plans[part.arm]
                 move(ctx, {part.arm: steps["approach"]}, timer, "approach")
                 move(ctx, {part.arm: steps["down"]}, timer, "descent")
+        # Per fold: an attempt that made fold 1 and then misses fold 2's grasp has no fold
+        # pending (a stale flag left fold 2 pending, and the next attempt spent itself on
+        # checking a fold never made).
+        self.cloth_moved = False
         for part in motion.parts:
             if not ctx.cell.arm(part.arm).close_gripper().holding:
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
                                   f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
-        ctx.checkpoint()
         self.cloth_moved = True
+        state["pending"] = {**state["pending"], "grasped": True}
+        ctx.save(state)
+        ctx.checkpoint()
         move(ctx, motion.step("fold"), timer, "g-fold")
         for arm in arms:
             ctx.cell.arm(arm).open_gripper()

@@ -12,6 +12,7 @@ import pytest
 from domain.cell import Cell
 from domain.garments import GarmentCategory
 from domain.jobs import Job, Scenario, Stage
+from domain.motion import Grasp
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.fold_motion import CREASE_ALLOWANCE_M, ORIENTATIONS, TILTS_RAD
@@ -34,8 +35,9 @@ class Run:
     """One cell, one towel job, and the stage's committed progress between attempts."""
 
     def __init__(self, perception: SpreadPerception, *, holding: bool = True,
-                 towel: list[tuple[float, float]] = TOWEL) -> None:
-        self.arms = {n: FoldingArm(n, holding=holding) for n in ("left", "right")}
+                 towel: list[tuple[float, float]] = TOWEL,
+                 arm: type[FoldingArm] = FoldingArm) -> None:
+        self.arms = {n: arm(n, holding=holding) for n in ("left", "right")}
         self.world = TableWorld(towel, self.arms)
         for arm in self.arms.values():
             arm.world = self.world
@@ -123,6 +125,57 @@ def test_a_fold_that_did_not_take_is_planned_again_from_what_is_seen(perception)
     run.world.plans_fail_after = None
     outcome = run.attempt()
     assert outcome.kind is OutcomeKind.SUCCESS
+    assert run.world.folds_made == 2
+
+
+def test_a_restart_cut_off_before_the_grasp_makes_the_fold_in_the_same_attempt(
+        perception) -> None:
+    # The first commit of a run is fold 1 pending, made before the arms move: a crash or a
+    # lost device there leaves the towel untouched. The restart sees no fold, and, as no
+    # gripper had held the cloth, plans fold 1 again at once instead of failing its check.
+    first = Run(perception)
+    first.attempt()
+    cut_off = next(c for c in first.commits if "pending" in c)
+    assert cut_off["pending"]["grasped"] is False
+    run = Run(perception)
+    run.saved = cut_off
+    outcome = run.attempt(in_doubt=True)
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 2
+    # Cut off after the grasp, the same unchanged towel is a fold that did not take.
+    run = Run(perception)
+    run.saved = {**cut_off, "pending": {**cut_off["pending"], "grasped": True}}
+    outcome = run.attempt(in_doubt=True)
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "fold_check_failed"
+    assert "did not take effect" in outcome.message
+
+
+class SlippingArm(FoldingArm):
+    """Holds the cloth for the first fold only, while ``slips``: its grippers then close on
+    nothing."""
+
+    slips = True
+
+    def close_gripper(self) -> Grasp:
+        assert self.world is not None
+        self.holding = not (self.slips and self.world.folds_made >= 1)
+        return super().close_gripper()
+
+
+def test_a_missed_grasp_after_a_fold_leaves_no_fold_pending(perception) -> None:
+    run = Run(perception, arm=SlippingArm)
+    outcome = run.attempt()
+    assert outcome.code == "grasp_failed"
+    assert run.saved["done"] == 1
+    # Fold 2 never held the cloth: nothing is left to check, and the next attempt goes
+    # straight to planning it (it spent itself on checking a fold never made).
+    assert "pending" not in run.saved
+    for arm in run.arms.values():
+        assert isinstance(arm, SlippingArm)
+        arm.slips = False
+    outcome = run.attempt(max_attempts=1)
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
     assert run.world.folds_made == 2
 
 
