@@ -1,0 +1,71 @@
+"""Each simulated cloth's own material: known broken, pinned here so that a fix shows.
+
+PyBullet's deformable world keeps one mass-spring force per world and adds every cloth
+loaded after the first to it (Bullet's ``btDeformableMultiBodyDynamicsWorld::addForce``
+merges forces of one type), so a cloth takes the spring constants of the first cloth the
+world was given, even after that one was removed. Measured: a 0.5 m square hung by one
+edge sagged 0.56 m with springs of 5 and 0.26 m with 40 when loaded first; loaded after a
+cloth of 40, the cloth of 5 sagged 0.26 m too. Every process that lays out several
+garments (``foldcell eval jobs``, a service running job after job, the data sets) therefore
+simulates each garment with the first garment's stiffness, damping and bending, whatever
+``sample_cloth_params`` drew for it; only the mass is the garment's own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from adapters.sim.config import SimConfig
+from adapters.sim.world import SimWorld
+
+SIDE = 12
+"""Vertices along each side of the square test cloth."""
+
+
+def square_cloth(path: Path, side_m: float = 0.5) -> Path:
+    """A flat square mesh, SIDE x SIDE vertices, written as an OBJ."""
+    step = side_m / (SIDE - 1)
+    lines = [f"v {i * step} {j * step} 0.0" for j in range(SIDE) for i in range(SIDE)]
+    for j in range(SIDE - 1):
+        for i in range(SIDE - 1):
+            a = j * SIDE + i + 1  # OBJ counts from 1
+            lines += [f"f {a} {a + 1} {a + SIDE + 1}", f"f {a} {a + SIDE + 1} {a + SIDE}"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def sag(world: SimWorld, obj: Path, stiffness: float) -> float:
+    """How far (m) below its pinned edge the cloth hangs after 2 s; the cloth is removed."""
+    body = world.add_cloth(obj, position=(0.0, 0.0, 1.0), mass_kg=0.1,
+                           elastic_stiffness=stiffness)
+    for i in range(SIDE):
+        world.anchor(body, (SIDE - 1) * SIDE + i, -1)
+    world.step(480)
+    drop = 1.0 - float(world.cloth_vertices(body)[:, 2].min())
+    world.remove_cloths()
+    return drop
+
+
+def test_a_softer_cloth_sags_further(tmp_path: Path) -> None:
+    obj = square_cloth(tmp_path / "square.obj")
+    with SimWorld(SimConfig()) as world:
+        soft = sag(world, obj, 5.0)
+    with SimWorld(SimConfig()) as world:
+        stiff = sag(world, obj, 40.0)
+    assert soft > stiff + 0.1
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "PyBullet gives every cloth the spring constants of the first cloth loaded into its "
+    "world (one merged mass-spring force per world): a cloth of 5 loaded after one of 40 "
+    "sags as the one of 40 did (strict: a fix makes it pass, and the mark must go)"))
+def test_a_cloth_loaded_after_another_keeps_its_own_stiffness(tmp_path: Path) -> None:
+    obj = square_cloth(tmp_path / "square.obj")
+    with SimWorld(SimConfig()) as world:
+        alone = sag(world, obj, 5.0)
+    with SimWorld(SimConfig()) as world:
+        sag(world, obj, 40.0)
+        after = sag(world, obj, 5.0)
+    assert after == pytest.approx(alone, rel=0.05)
