@@ -98,21 +98,18 @@ class _View:
 class FoldStage:
     """The ``fold`` stage's handler (see the module's docs)."""
 
-    def __init__(self) -> None:
-        self.cloth_moved = False  # whether the fold being made has taken hold of the cloth
-
     def run(self, ctx: StageContext) -> StageOutcome:
         perception = ctx.settings.perception or shipped_perception()
         state: dict[str, Any] = dict(ctx.saved)
         timer = Timer()
-        self.cloth_moved = False
         try:
             outcome = self._run(ctx, perception, state, timer)
         except ArmNotAtRest as exc:
             outcome = StageOutcome.failure(exc.code, exc.message)
         except (GraspFailed, IkFailed, PlanningFailed) as exc:
-            # Nothing moved the cloth: there is no fold to look for.
-            if not self.cloth_moved:
+            # Nothing moved the cloth (no gripper held it for the pending fold): there is
+            # no fold to look for.
+            if not state.get("pending", {}).get("grasped"):
                 state.pop("pending", None)
             try:
                 make_safe(ctx, state, timer)
@@ -281,15 +278,14 @@ class FoldStage:
         match."""
         pending = state.pop("pending")
         took = fold_took_effect(view.area, pending["area_before"], pending["area_after"])
-        # A record from before ``grasped`` was kept counts as grasped: checked, as it was.
-        if not took and not pending.get("grasped", True):
-            # Cut off (a crash, a lost device) before the grippers held the cloth: no motion
-            # of this fold touched it, so there is nothing to check; plan it again from
-            # this view, in this attempt.
-            ctx.save(state)
-            return None, view
         if not took:
             ctx.save(state)
+            # Cut off (a crash, a lost device) before the grippers held the cloth: no motion
+            # of this fold touched it, so there is nothing to check; plan it again from
+            # this view, in this attempt. A record from before ``grasped`` was kept counts
+            # as grasped: checked, as it was.
+            if not pending.get("grasped", True):
+                return None, view
             return (f"fold {pending['fold']} ({pending['name']}) did not take effect: "
                     f"{view.area:.0f} px seen, {pending['area_after']:.0f} predicted, "
                     f"{pending['area_before']:.0f} before"), view
@@ -336,15 +332,13 @@ class FoldStage:
                 steps = motion.plans[part.arm]
                 move(ctx, {part.arm: steps["approach"]}, timer, "approach")
                 move(ctx, {part.arm: steps["down"]}, timer, "descent")
-        # Per fold: an attempt that made fold 1 and then misses fold 2's grasp has no fold
-        # pending (a stale flag left fold 2 pending, and the next attempt spent itself on
-        # checking a fold never made).
-        self.cloth_moved = False
         for part in motion.parts:
             if not ctx.cell.arm(part.arm).close_gripper().holding:
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
                                   f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
-        self.cloth_moved = True
+        # Committed per fold: an attempt that made fold 1 and then misses fold 2's grasp has
+        # no fold pending (a per-attempt flag once left fold 2 pending, and the next attempt
+        # spent itself on checking a fold never made).
         state["pending"] = {**state["pending"], "grasped": True}
         ctx.save(state)
         ctx.checkpoint()

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from adapters.sim.config import SimConfig
+from adapters.sim.meshing import ClothMesh, write_obj
 from adapters.sim.world import SimWorld
 
 SIDE = 12
@@ -26,14 +28,15 @@ SIDE = 12
 
 def square_cloth(path: Path, side_m: float = 0.5) -> Path:
     """A flat square mesh, SIDE x SIDE vertices, written as an OBJ."""
-    step = side_m / (SIDE - 1)
-    lines = [f"v {i * step} {j * step} 0.0" for j in range(SIDE) for i in range(SIDE)]
-    for j in range(SIDE - 1):
-        for i in range(SIDE - 1):
-            a = j * SIDE + i + 1  # OBJ counts from 1
-            lines += [f"f {a} {a + 1} {a + SIDE + 1}", f"f {a} {a + SIDE + 1} {a + SIDE}"]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+    u, v = np.meshgrid(np.linspace(0.0, 1.0, SIDE), np.linspace(0.0, 1.0, SIDE))
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    a = (np.arange(SIDE - 1)[:, None] * SIDE + np.arange(SIDE - 1)[None, :]).ravel()
+    triangles = np.concatenate([np.column_stack([a, a + 1, a + SIDE + 1]),
+                                np.column_stack([a, a + SIDE + 1, a + SIDE])])
+    mesh = ClothMesh(vertices=np.column_stack([side_m * uv, np.zeros(len(uv))]),
+                     triangles=triangles.astype(np.int32), uv=uv, landmarks={},
+                     boundary=np.zeros(0, dtype=np.int64))
+    return write_obj(mesh, path)
 
 
 def sag(world: SimWorld, obj: Path, stiffness: float) -> float:
