@@ -4,7 +4,7 @@ repos:
     hooks:
       - id: ruff
         name: ruff
-        entry: .venv/bin/ruff check
+        entry: .venv/bin/ruff check --force-exclude
         language: system
         types: [python]
       - id: mypy

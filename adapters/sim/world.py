@@ -8,6 +8,7 @@ flags (``connected``) or set them (``SimArm.stop``).
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import tempfile
 from collections.abc import Callable, Sequence
@@ -35,6 +36,7 @@ PANDA_TCP_LINK = 11  # panda_grasptarget, between the fingertips
 PANDA_HOME = (0.0, -1.2, 0.0, -1.8, 0.0, 3.0, 0.785)
 """Joint angles (rad) of the home pose: folded back over the base, out of the top view."""
 TABLE_THICKNESS_M = 0.04
+_log = logging.getLogger(__name__)
 GRIPPER_DOWN = TOOL_DOWN
 """The tool pointing straight down at the table (``domain.planning.gfold.TOOL_DOWN``)."""
 
@@ -45,6 +47,9 @@ class SimWorld:
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         self._client: int | None = None
+        # (elastic, damping, bending) of the world's one mass-spring force, once a cloth
+        # has made it (see _build_world); None in a world that has had no cloth.
+        self._springs: tuple[float, float, float] | None = None
         self.table = -1
         self.arms: dict[str, int] = {}
         self.cloths: list[int] = []
@@ -83,16 +88,29 @@ class SimWorld:
             self._client = None
             raise DeviceUnavailable("pybullet could not start a physics client")
         self._assets = tempfile.TemporaryDirectory(prefix="foldcell-sim-")
-        cid = self._client
+        self._build_world()
+        return self
+
+    def _build_world(self) -> None:
+        """An empty deformable world with the static scene (the table, the arms at home).
+
+        Called again by :meth:`remove_cloths`: PyBullet's deformable world keeps one
+        mass-spring force per world, made with the springs of the first cloth loaded, and
+        adds every later cloth to it (Bullet's ``btDeformableMultiBodyDynamicsWorld::
+        addForce`` merges forces of one type, and removing the cloth leaves the force). Only
+        a new world gives the next garment its own stiffness, damping and bending.
+        """
+        cid = self.cid
         p.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD, physicsClientId=cid)
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setTimeStep(self.config.time_step_s, physicsClientId=cid)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=cid)
         # A coarse sparse SDF voxel keeps soft-body collision cheap on a table-sized scene.
         p.setPhysicsEngineParameter(sparseSdfVoxelSize=0.25, physicsClientId=cid)
+        self.arms.clear()
         self._build_table()
         self._build_arms()
-        return self
+        self._springs = None
 
     def close(self) -> None:
         """Disconnect the physics client and delete the generated assets."""
@@ -250,6 +268,14 @@ class SimWorld:
             physicsClientId=cid)
         if body < 0:
             raise DeviceUnavailable(f"pybullet could not load the cloth mesh {obj_path}")
+        springs = (float(elastic_stiffness), float(damping), float(bending_stiffness))
+        if self._springs is None:
+            self._springs = springs
+        elif springs != self._springs:
+            # Known and kept: cloths laid out together (a pile) share the first one's
+            # springs (see _build_world); each keeps its own mass.
+            _log.debug("cloth %d simulated with the springs %s of the first cloth, not its "
+                       "own %s", body, self._springs, springs)
         if texture is not None:
             p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
                                 flags=p.VISUAL_SHAPE_DOUBLE_SIDED, physicsClientId=cid)
@@ -337,9 +363,20 @@ class SimWorld:
                                     physicsClientId=cid)
 
     def remove_cloths(self) -> None:
-        """Remove every garment from the scene."""
-        for body in self.cloths:
-            p.removeBody(body, physicsClientId=self.cid)
+        """Remove every garment from the scene. Once a cloth has been loaded, the world is
+        built afresh (:meth:`_build_world`), so that the next cloth has its own springs;
+        the arms are then back home, open, under the same body ids."""
+        arms = dict(self.arms)
+        if self._springs is not None:
+            self._anchors.clear()
+            self._arm_anchors.clear()
+            self._build_world()
+            if self.arms != arms:
+                raise DeviceUnavailable(f"the rebuilt simulated world gave the arms the "
+                                        f"bodies {self.arms}, not {arms}")
+        else:
+            for body in self.cloths:
+                p.removeBody(body, physicsClientId=self.cid)
         self.cloths.clear()
         self.cloth_rest.clear()
         self.cloth_triangles.clear()

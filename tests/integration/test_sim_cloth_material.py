@@ -1,14 +1,12 @@
-"""Each simulated cloth's own material: known broken, pinned here so that a fix shows.
+"""Each simulated cloth's own material, garment after garment in one world.
 
 PyBullet's deformable world keeps one mass-spring force per world and adds every cloth
 loaded after the first to it (Bullet's ``btDeformableMultiBodyDynamicsWorld::addForce``
-merges forces of one type), so a cloth takes the spring constants of the first cloth the
-world was given, even after that one was removed. Measured: a 0.5 m square hung by one
-edge sagged 0.56 m with springs of 5 and 0.26 m with 40 when loaded first; loaded after a
-cloth of 40, the cloth of 5 sagged 0.26 m too. Every process that lays out several
-garments (``foldcell eval jobs``, a service running job after job, the data sets) therefore
-simulates each garment with the first garment's stiffness, damping and bending, whatever
-``sample_cloth_params`` drew for it; only the mass is the garment's own.
+merges forces of one type), so a cloth took the spring constants of the first cloth the
+world was given, even after that one was removed. Measured before the fix: a 0.5 m square
+hung by one edge sagged 0.56 m with springs of 5 and 0.26 m with 40 when loaded first;
+loaded after a cloth of 40, the cloth of 5 sagged 0.26 m too. ``SimWorld.remove_cloths``
+now builds the world afresh, so each layout's garment has its own springs.
 """
 
 from __future__ import annotations
@@ -60,15 +58,13 @@ def test_a_softer_cloth_sags_further(tmp_path: Path) -> None:
     assert soft > stiff + 0.1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "PyBullet gives every cloth the spring constants of the first cloth loaded into its "
-    "world (one merged mass-spring force per world): a cloth of 5 loaded after one of 40 "
-    "sags as the one of 40 did (strict: a fix makes it pass, and the mark must go)"))
 def test_a_cloth_loaded_after_another_keeps_its_own_stiffness(tmp_path: Path) -> None:
     obj = square_cloth(tmp_path / "square.obj")
     with SimWorld(SimConfig()) as world:
         alone = sag(world, obj, 5.0)
     with SimWorld(SimConfig()) as world:
         sag(world, obj, 40.0)
+        arms = dict(world.arms)
         after = sag(world, obj, 5.0)
+        assert world.arms == arms
     assert after == pytest.approx(alone, rel=0.05)
