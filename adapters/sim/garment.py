@@ -160,7 +160,10 @@ def sample_cloth_params(
         # the cloth (a towel folded in half reopened to 1.4 times its folded area); fabric
         # creases rather than springing back.
         bending_stiffness=float(rng.uniform(0.1, 0.4)),
-        damping=float(rng.uniform(0.05, 0.15)),
+        # At least 0.10: once each garment had its own springs (a fresh world per layout),
+        # three of 40 blew up in their first g-fold, all with dampings of 0.061-0.064
+        # (a shirt, a pair of pants, a towel); drawn from 0.10-0.15, the same three folded.
+        damping=float(rng.uniform(0.10, 0.15)),
         friction=float(rng.uniform(0.5, 0.9)),
     )
 
