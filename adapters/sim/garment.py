@@ -161,8 +161,9 @@ def sample_cloth_params(
         # creases rather than springing back.
         bending_stiffness=float(rng.uniform(0.1, 0.4)),
         # At least 0.10: once each garment had its own springs (a fresh world per layout),
-        # three of 40 blew up in their first g-fold, all with dampings of 0.061-0.064
-        # (a shirt, a pair of pants, a towel); drawn from 0.10-0.15, the same three folded.
+        # four of 40 blew up in a g-fold (a shirt, a pair of pants, a towel, a T-shirt),
+        # the four of the seven with dampings under 0.065; drawn from 0.10-0.15, the shirt,
+        # the pants and the towel, each run alone, folded.
         damping=float(rng.uniform(0.10, 0.15)),
         friction=float(rng.uniform(0.5, 0.9)),
     )
