@@ -28,6 +28,8 @@ from adapters.sim.grip_torsion import GripTorsion
 from domain.errors import DeviceUnavailable, InvalidInput
 from domain.planning.gfold import TOOL_DOWN
 
+_log = logging.getLogger(__name__)
+
 PANDA_URDF = "franka_panda/panda.urdf"
 PANDA_ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 PANDA_FINGER_JOINTS = (9, 10)
@@ -36,7 +38,6 @@ PANDA_TCP_LINK = 11  # panda_grasptarget, between the fingertips
 PANDA_HOME = (0.0, -1.2, 0.0, -1.8, 0.0, 3.0, 0.785)
 """Joint angles (rad) of the home pose: folded back over the base, out of the top view."""
 TABLE_THICKNESS_M = 0.04
-_log = logging.getLogger(__name__)
 GRIPPER_DOWN = TOOL_DOWN
 """The tool pointing straight down at the table (``domain.planning.gfold.TOOL_DOWN``)."""
 
@@ -366,10 +367,8 @@ class SimWorld:
         """Remove every garment from the scene. Once a cloth has been loaded, the world is
         built afresh (:meth:`_build_world`), so that the next cloth has its own springs;
         the arms are then back home, open, under the same body ids."""
-        arms = dict(self.arms)
         if self._springs is not None:
-            self._anchors.clear()
-            self._arm_anchors.clear()
+            arms = dict(self.arms)
             self._build_world()
             if self.arms != arms:
                 raise DeviceUnavailable(f"the rebuilt simulated world gave the arms the "
