@@ -49,6 +49,14 @@ PINCH_DEPTH_M = 0.03  # the fingertips reach this far below the tool centre
 # The fingers, 8 cm apart open, close on a patch of about 2 x 8 cm: cloth up to 2.5 cm from
 # the tool's axis ends up between them (two layers folded 1–2 cm apart, measured, both).
 PINCH_RADIUS_M = 0.025
+PINCH_HEIGHT_M = 0.06
+"""The open fingers rise this far above the tool centre (the simulated Panda hand's, at the
+cell's 1.5 scale): cloth between the fingertips and the fingers' base is pinched. The
+simulated layers of a folded package stand about 1 cm apart (their collision margins; real
+cloth, 1-2 mm), so a shirt's package of side folds and sleeves stood 5.5 cm at its hem's
+corners: a column up to the tool centre only, which the descent had put 1 cm above the
+table, caught the bottom layer alone, and the last fold pulled it out from under the rest
+(seed 64, IoU 0.58 after the fold; 0.64 with this, the check then passing)."""
 
 
 class SimArm(Arm):
@@ -210,10 +218,12 @@ class SimArm(Arm):
         verts = [(cloth, self.world.cloth_vertices(cloth)) for cloth in self.world.cloths]
         verts_of = dict(verts)
         dist = [(cloth, np.linalg.norm(v - tcp, axis=1)) for cloth, v in verts]
-        # Fingers closing down on cloth lying flat pinch every layer under them: the column
-        # under the tool centre, as deep as the fingertips reach below it.
+        # Fingers closing down on cloth lying flat pinch every layer between them: the column
+        # about the tool's axis, from as deep as the fingertips reach below the tool centre
+        # up to the fingers' base.
         column = [(np.linalg.norm(v[:, :2] - tcp[:2], axis=1) <= PINCH_RADIUS_M)
-                  & (v[:, 2] <= tcp[2]) & (v[:, 2] >= tcp[2] - PINCH_DEPTH_M) for _, v in verts]
+                  & (v[:, 2] <= tcp[2] + PINCH_HEIGHT_M) & (v[:, 2] >= tcp[2] - PINCH_DEPTH_M)
+                  for _, v in verts]
         # Cloth is continuous, the mesh is not: a layer whose vertices all lie beyond the
         # column (3.5 cm apart at 500 vertices) still passes between the fingers. Each
         # triangle the tool's axis crosses within the fingertips' depth is a layer pinched.
@@ -307,8 +317,8 @@ def _into_pinch(world: SimWorld, caught: list[tuple[int, npt.NDArray[np.int64]]]
 def _layers_crossed(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.int64],
                     tcp: npt.NDArray[np.float64], depth_m: float) -> npt.NDArray[np.int64]:
     """For each triangle of the mesh (``vertices`` (V, 3) m, ``triangles`` (F, 3)) that the
-    vertical line through ``tcp`` (3,) crosses between ``tcp``'s height and ``depth_m``
-    below it, its vertex nearest that line; at most one per triangle."""
+    vertical line through ``tcp`` (3,) crosses between :data:`PINCH_HEIGHT_M` above ``tcp``
+    and ``depth_m`` below it, its vertex nearest that line; at most one per triangle."""
     tri = vertices[triangles]  # (F, 3, 3)
     a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
     v0, v1, v2 = b - a, c - a, tcp[:2] - a
@@ -320,7 +330,7 @@ def _layers_crossed(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np
     bary = np.stack([1.0 - u - w, u, w], axis=1)
     inside = ok & np.all(bary >= -1e-9, axis=1)
     z = np.einsum("fk,fk->f", bary, tri[:, :, 2])
-    hit = inside & (z <= tcp[2]) & (z >= tcp[2] - depth_m)
+    hit = inside & (z <= tcp[2] + PINCH_HEIGHT_M) & (z >= tcp[2] - depth_m)
     if not hit.any():
         return np.zeros(0, dtype=np.int64)
     corners = triangles[hit]  # (H, 3)

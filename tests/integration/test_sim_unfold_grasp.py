@@ -1,5 +1,6 @@
-"""Taking hold of one folded layer in the simulated cell (thesis §5.6): the fingers slid
-between the layers catch the top layer only, and only that layer's pins let go."""
+"""Taking hold of folded layers in the simulated cell (thesis §5.6): the fingers slid
+between the layers catch the top layer only, and only that layer's pins let go; fingers
+lowered through a stack catch every layer between them."""
 
 from __future__ import annotations
 
@@ -81,3 +82,26 @@ def test_a_taken_layers_crease_is_no_longer_set(sim, monkeypatch):
     (rest,) = loaded
     np.testing.assert_allclose(rest[first, :2], spread[first, :2], atol=1e-5)
     assert np.max(np.linalg.norm(rest[second, :2] - spread[second, :2], axis=1)) > 0.05
+
+
+def test_fingers_lowered_under_a_folded_layer_pinch_it_with_the_layer_below(sim, monkeypatch):
+    # A fold over a package grasps it where the layers lie stacked, the simulated layers
+    # further apart than real cloth's (a shirt's package stood 5.5 cm at its hem): with the
+    # tool centre under the top layer, the fingers reach up past it, so the pinch holds both
+    # layers, not the bottom one alone.
+    monkeypatch.setitem(folding.CLOTH_THICKNESS_M, GarmentCategory.TOWEL, 0.025)
+    truth = folding.lay_out_folded(sim.workspace, GarmentCategory.TOWEL,
+                                   np.random.default_rng(3), folds=1)
+    sim.world.grasp_hooks.append(truth.grasped)
+    verts = sim.workspace.garments[0].vertices(sim.world)
+    (top,) = truth.top_layers
+    centre = verts[top, :2].mean(axis=0)
+    x, y = verts[top[int(np.argmin(np.linalg.norm(verts[top, :2] - centre, axis=1)))], :2]
+    tcp_z = truth.thickness_m + 0.005
+    # The top layer lies beyond the grasp radius above the tool centre.
+    assert np.median(verts[top, 2]) - tcp_z > sim.world.config.gripper_grasp_radius_m
+    assert _teleport_tool(sim.world, "right", (x, y, tcp_z))
+    assert sim.arms["right"].close_gripper().holding
+    held = {v for _, _, v in sim.world._arm_anchors.values()}
+    assert held & set(top.tolist()), "the layer above the tool centre was not caught"
+    assert held - set(top.tolist()), "the layer under the tool centre was not caught"
