@@ -212,15 +212,33 @@ def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
     return plan
 
 
-def _leg_over_leg(names: tuple[str, ...], poly: Polygon) -> Fold:
-    """The right leg over the left: the axis from the waist's middle through the crotch; the
-    right leg is held at its outer corners (the waist's and the hem's: the folded half's
-    convex corners far from the axis, which keep the hanging part still)."""
-    waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "top-right"))
-    crotch = _at(names, poly, "crotch")
-    grasps = (_at(names, poly, "top-right"), _at(names, poly, "right-leg-outer"))
-    return _axis_across(names, poly, _mid(waist, crotch), crotch - waist,
-                        _at(names, poly, "right-leg-outer"), "one leg over the other", grasps)
+def _leg_over_leg(side: str = "right") -> Planner:
+    """One leg over the other: the axis from the waist's middle through the crotch; the
+    ``side`` leg (the right one by default) is held at its outer corners (the waist's and
+    the hem's: the folded half's convex corners far from the axis, which keep the hanging
+    part still). The left leg over the right is the alternative for a garment whose right
+    leg lies beyond the arms' reach (seen from above, the halved garment is the mirror image
+    of itself either way)."""
+
+    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+        waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "top-right"))
+        crotch = _at(names, poly, "crotch")
+        grasps = (_at(names, poly, f"top-{side}"), _at(names, poly, f"{side}-leg-outer"))
+        label = "one leg over the other" + ("" if side == "right" else ", the left over")
+        return _axis_across(names, poly, _mid(waist, crotch), crotch - waist,
+                            _at(names, poly, f"{side}-leg-outer"), label, grasps)
+
+    return plan
+
+
+def _waist_ends(names: tuple[str, ...], poly: Polygon) -> tuple[Point, Point]:
+    """The waist's ends of a pair of shorts or pants folded leg over leg: its remaining
+    corner and the fold's end there (``fold-1-start`` after the right leg went over, whose
+    axis runs clockwise from the waist round the right leg; ``fold-1-end`` after the left
+    leg, whose axis runs round it from the crotch)."""
+    if "top-right" in names:
+        return _at(names, poly, "fold-1-end"), _at(names, poly, "top-right")
+    return _at(names, poly, "top-left"), _at(names, poly, "fold-1-start")
 
 
 def _bottoms_in_half(label: str, *, after: int | None = None,
@@ -257,7 +275,7 @@ def _bottoms_in_half(label: str, *, after: int | None = None,
             return _axis_across(names, poly, crease + 0.5 * depth * normal, along,
                                 poly[far[0]], label, (poly[far[0]], poly[far[1]]),
                                 open_edge=True)
-        waist_ends = (_at(names, poly, "top-left"), _at(names, poly, "fold-1-start"))
+        waist_ends = _waist_ends(names, poly)
         waist = _mid(*waist_ends)
         far = np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]
         end = _mid(poly[far[0]], poly[far[1]])
@@ -401,8 +419,8 @@ def _bottom_over_top(first_side: int = 1) -> Planner:
 _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
     GarmentCategory.TOWEL: (_half_across_longer("in half"),
                             _half_across_longer("in half again")),
-    GarmentCategory.SHORTS: (_leg_over_leg, _bottoms_in_half("in half")),
-    GarmentCategory.PANTS: (_leg_over_leg, _bottoms_in_half("in half"),
+    GarmentCategory.SHORTS: (_leg_over_leg(), _bottoms_in_half("in half")),
+    GarmentCategory.PANTS: (_leg_over_leg(), _bottoms_in_half("in half"),
                             _bottoms_in_half("in half again", after=2, reverse=True)),
     GarmentCategory.TSHIRT: (_side_with_sleeve("right", "right side with sleeve"),
                              _side_with_sleeve("left", "left side with sleeve"),
@@ -419,8 +437,10 @@ _SEQUENCES: dict[GarmentCategory, tuple[Planner, ...]] = {
 _ALTERNATIVES: dict[GarmentCategory, dict[int, tuple[Planner, ...]]] = {
     GarmentCategory.TOWEL: {0: (_half_across_longer("in half across", shorter=True),),
                             1: (_half_across_longer("in half again, across", shorter=True),)},
-    GarmentCategory.SHORTS: {1: (_bottoms_in_half("in half, waist over", reverse=True),)},
-    GarmentCategory.PANTS: {1: (_bottoms_in_half("in half, waist over", reverse=True),),
+    GarmentCategory.SHORTS: {0: (_leg_over_leg("left"),),
+                             1: (_bottoms_in_half("in half, waist over", reverse=True),)},
+    GarmentCategory.PANTS: {0: (_leg_over_leg("left"),),
+                            1: (_bottoms_in_half("in half, waist over", reverse=True),),
                             2: (_bottoms_in_half("in half again, crease over", after=2),)},
 }
 """Per category and fold: the alternatives :func:`fold_options` offers after the first."""

@@ -302,3 +302,35 @@ def _side(fold: Fold, p: np.ndarray) -> float:
     d = fold.direction
     r = p - fold.start
     return float(d[0] * r[1] - d[1] * r[0])
+
+
+@pytest.mark.parametrize("category", [GarmentCategory.SHORTS, GarmentCategory.PANTS])
+def test_bottoms_may_fold_the_left_leg_over_the_right_and_go_on_from_there(
+        category: GarmentCategory) -> None:
+    # The alternative to the right leg over the left, for a garment whose right leg lies
+    # beyond the arms: the same axis, the left leg held at its outer corners; the folds
+    # after it find the waist's ends among the names that fold leaves.
+    names, poly = _pose(category, 2)
+    first, other = fold_options(category, 0, names, poly)
+    _check_ends(names, poly, other)
+    assert _angle_deg(other.direction, first.direction) < 1.0
+    assert _off_axis(other, first.start) < 1e-6
+    assert np.allclose(other.grasps, [_at(names, poly, "top-left"),
+                                      _at(names, poly, "left-leg-outer")])
+    assert all(np.sign(_side(first, g)) == -np.sign(_side(first, first.grasps[0]))
+               for g in other.grasps)
+    names, poly = _fold(names, poly, other, 1)
+    assert "top-right" in names
+    assert "top-left" not in names
+    fold = plan_fold(category, 1, names, poly)
+    _check_ends(names, poly, fold)
+    waist = (_at(names, poly, "fold-1-end") + _at(names, poly, "top-right")) / 2
+    far = poly[np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]]
+    end = far.mean(axis=0)
+    assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
+    assert _off_axis(fold, (waist + end) / 2) < CM
+    assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
+    # Held at the waist instead, its corners are those two.
+    waist_over = fold_options(category, 1, names, poly)[1]
+    assert sorted(map(tuple, waist_over.grasps)) == sorted(
+        map(tuple, [_at(names, poly, "fold-1-end"), _at(names, poly, "top-right")]))
