@@ -320,9 +320,11 @@ def ideal_fold(start: GarmentStart, options: Sequence[int] = (), folds: int | No
     poly = np.array([start.landmarks[n][:2] for n in names])
     xy = start.xy.copy()
     count = fold_count(cat) if folds is None else min(folds, fold_count(cat))
+    inner: dict[str, npt.NDArray[np.float64]] = {}
     for k in range(count):
-        choices = fold_options(cat, k, names, poly)
+        choices = fold_options(cat, k, names, poly, inner)
         fold = choices[min(options[k], len(choices) - 1) if k < len(options) else 0]
+        inner.update(fold.lays)
         d = fold.direction
         side = np.sign(signed_distance(np.stack(fold.grasps), fold.start,
                                        np.append(d, 0.0)).mean())

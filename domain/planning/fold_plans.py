@@ -12,7 +12,7 @@ as seen from above (a negative shoelace sum with y pointing away from the robot)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -69,6 +69,11 @@ class Fold:
     """Whether the part folded over is laid as onto a package, on layers an earlier fold
     laid: short of its mirror image and straight down (:mod:`~domain.planning.fold_motion`).
     Set by :func:`fold_options` (see ``_LAYERED`` for the folds over layers that are not)."""
+    lays: tuple[tuple[str, Point], ...] = ()
+    """Named points of the folded part that the fold lays inside the garment, where the
+    outline no longer shows them, at their mirror images across the axis: the later folds'
+    :data:`Inner` points (a long sleeve's cuff, folded along the side, is held with the side
+    when that is folded in)."""
 
     @property
     def direction(self) -> Point:
@@ -78,21 +83,24 @@ class Fold:
         return out
 
 
-Planner = Callable[[tuple[str, ...], Polygon], Fold]
+Inner = Mapping[str, Point]
+"""Points inside the outline that earlier folds laid (:attr:`Fold.lays`), by name."""
+Planner = Callable[[tuple[str, ...], Polygon, Inner], Fold]
 
 
 def fold_options(category: GarmentCategory | str, index: int, names: Sequence[str],
-                 polygon: npt.ArrayLike) -> list[Fold]:
+                 polygon: npt.ArrayLike, inner: Inner | None = None) -> list[Fold]:
     """Fold ``index`` as :func:`plan_fold` plans it, then the alternatives that leave the
     garment folded as well, in order of preference: the cell tries the next when the arms
     cannot reach the first (a towel too long to fold end over end is folded across its
     width first)."""
-    first = plan_fold(category, index, names, polygon)
+    first = plan_fold(category, index, names, polygon, inner)
     cat = GarmentCategory(category)
     out = [first]
     for alternative in _ALTERNATIVES.get(cat, {}).get(index, ()):
         try:
-            out.append(alternative(tuple(names), np.asarray(polygon, dtype=np.float64)))
+            out.append(alternative(tuple(names), np.asarray(polygon, dtype=np.float64),
+                                   inner or {}))
         except PlanningFailed:
             continue
     layered = index in _LAYERED.get(cat, ())
@@ -105,9 +113,10 @@ def fold_count(category: GarmentCategory | str) -> int:
 
 
 def plan_fold(category: GarmentCategory | str, index: int, names: Sequence[str],
-              polygon: npt.ArrayLike) -> Fold:
+              polygon: npt.ArrayLike, inner: Inner | None = None) -> Fold:
     """Fold ``index`` (0-based) of the category's sequence, from the fitted vertices
-    ``names`` / ``polygon`` ((M, 2) metres, clockwise seen from above). Raises
+    ``names`` / ``polygon`` ((M, 2) metres, clockwise seen from above) and the points
+    ``inner`` that the folds before it laid (:attr:`Fold.lays`). Raises
     ``PlanningFailed`` when a vertex the fold is placed by was not fitted."""
     cat = GarmentCategory(category)
     steps = _SEQUENCES[cat]
@@ -116,7 +125,7 @@ def plan_fold(category: GarmentCategory | str, index: int, names: Sequence[str],
     poly = np.asarray(polygon, dtype=np.float64)
     if poly.shape != (len(names), 2):
         raise InvalidInput(f"{len(names)} vertex names for a polygon of shape {poly.shape}")
-    return steps[index](tuple(names), poly)
+    return steps[index](tuple(names), poly, inner or {})
 
 
 # -- geometry -------------------------------------------------------------------------------
@@ -179,6 +188,14 @@ def _mid(p: Point, q: Point) -> Point:
     return out
 
 
+def _mirrored(fold: Fold, point: Point) -> Point:
+    """``point`` reflected across the fold's axis: where the fold lays it."""
+    d = fold.direction
+    normal = np.array([-d[1], d[0]])
+    out: Point = point - 2.0 * float((point - fold.start) @ normal) * normal
+    return out
+
+
 # -- the sequences ------------------------------------------------------------------------
 
 def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
@@ -189,7 +206,7 @@ def _half_across_longer(label: str, *, shorter: bool = False) -> Planner:
     across the shorter sides instead, for a towel too long for the arms to carry a corner
     from one end to the other."""
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         if len(poly) != 4:
             raise PlanningFailed(f"folding in half needs a four-cornered outline, not "
                                  f"{len(poly)} vertices")
@@ -220,7 +237,7 @@ def _leg_over_leg(side: str = "right") -> Planner:
     leg lies beyond the arms' reach (seen from above, the halved garment is the mirror image
     of itself either way)."""
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         waist = _mid(_at(names, poly, "top-left"), _at(names, poly, "top-right"))
         crotch = _at(names, poly, "crotch")
         grasps = (_at(names, poly, f"top-{side}"), _at(names, poly, f"{side}-leg-outer"))
@@ -260,7 +277,7 @@ def _bottoms_in_half(label: str, *, after: int | None = None,
     fewer (measured on one pair, seed 62: 2-3 layers against 1-2, and the fold's IoU 0.81
     against 0.68-0.70); the crease over onto it is the alternative."""
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         if after is not None:
             ends = (_at(names, poly, f"fold-{after}-start"), _at(names, poly, f"fold-{after}-end"))
             crease = _mid(*ends)
@@ -301,13 +318,15 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
     side seam's upper end is the sleeve fold's end there (``armpit``), and the side is held
     at its top corner, the sleeve fold's end on the shoulders (``top``), instead of a wrist;
     at the seam's top where that end was not fitted or lies near the axis
-    (:data:`TOP_GRASP_MIN_SHARE`).
+    (:data:`TOP_GRASP_MIN_SHARE`); and at the folded sleeve's cuff (the ``inner`` points
+    ``<side>-cuff`` and ``<side>-cuff-seam`` its fold laid: :func:`_cuff_grasp`) instead
+    of the bottom corner, where that lies as far from the axis.
     ``other``: the hem's other end (the other bottom corner, or the first side fold's end on
     the hem)."""
     armpit = armpit or f"{side}-armpit"
     other = other or ("bottom-left" if side == "right" else "fold-1-start")
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         corner = _at(names, poly, f"bottom-{side}")
         if armpit in names or top is None:
             seam_top = _at(names, poly, armpit)
@@ -348,9 +367,39 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
                                      np.append(fold.direction, 0.0))
             if offset[1] * np.sign(offset[0]) < TOP_GRASP_MIN_SHARE * abs(offset[0]):
                 fold = replace(fold, grasps=(corner, seam_top))
+            # The sleeve folded along the side lies on it, joined to the body only at its
+            # crease: held at the bottom corner and the top, the side carried it over on
+            # top and it fell off, hinged at the crease, and lay sticking out of the folded
+            # package (seed 74: both sleeves, IoU 0.84 and 0.66 after the sides). Held at
+            # the cuff, where the sleeve fold laid it on the side, the hand pinches the
+            # sleeve with the side under it, and both go over: at the cuff's middle, where
+            # the hand laid it (the cuff's corners land a few centimetres off their mirror
+            # images), or nearer the seam where the middle lies near the axis.
+            low = _cuff_grasp(inner, side, corner, fold)
+            if low is not None:
+                fold = replace(fold, grasps=(low, fold.grasps[1]))
         return fold
 
     return plan
+
+
+def _cuff_grasp(inner: Inner, side: str, corner: Point, fold: Fold) -> Point | None:
+    """Where a shirt's side fold holds the sleeve folded along it: the first point from the
+    cuff's middle towards its underarm corner (as the sleeve fold laid them, ``inner``) at
+    least :data:`TOP_GRASP_MIN_SHARE` of the bottom ``corner``'s distance from the axis, on
+    its side; None where no such point or no cuff is known."""
+    middle, seam = inner.get(f"{side}-cuff"), inner.get(f"{side}-cuff-seam")
+    if middle is None or seam is None:
+        return None
+    share = np.linspace(0.0, 1.0, 11)[:, None]
+    along = (1.0 - share) * np.asarray(middle) + share * np.asarray(seam)
+    reach = signed_distance(np.vstack([corner, along]), fold.start,
+                            np.append(fold.direction, 0.0))
+    enough = reach[1:] * np.sign(reach[0]) >= TOP_GRASP_MIN_SHARE * abs(reach[0])
+    if not enough.any():
+        return None
+    out: Point = along[int(np.argmax(enough))]
+    return out
 
 
 def _sleeve_along_side(side: str, label: str) -> Planner:
@@ -361,17 +410,17 @@ def _sleeve_along_side(side: str, label: str) -> Planner:
     sleeve longer than the side would hang past the hem: its mirror is then turned in over
     the body, just enough to end :data:`SLEEVE_HEM_MARGIN_M` above the hem."""
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         armpit = _at(names, poly, f"{side}-armpit")
         corner = _at(names, poly, f"bottom-{side}")
         other = _at(names, poly, "bottom-left" if side == "right" else "bottom-right")
-        inner = _at(names, poly, f"{side}-sleeve-inner")
+        inner_corner = _at(names, poly, f"{side}-sleeve-inner")
         outer = _at(names, poly, f"{side}-sleeve-outer")
-        wrist = _mid(inner, outer)
+        wrist = _mid(inner_corner, outer)
         down = corner - armpit
         side_length = float(np.linalg.norm(down))
         down /= side_length
-        under = (inner - armpit) / np.linalg.norm(inner - armpit)
+        under = (inner_corner - armpit) / np.linalg.norm(inner_corner - armpit)
         across = other - corner
         inward = across - float(across @ down) * down
         inward /= np.linalg.norm(inward)
@@ -385,7 +434,7 @@ def _sleeve_along_side(side: str, label: str) -> Planner:
         axes = under + targets
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
         # Where each axis mirrors the cuff's corners: how far down the side they end.
-        cuff = np.stack([inner, outer]) - seam_point
+        cuff = np.stack([inner_corner, outer]) - seam_point
         along = np.einsum("ki,ci->kc", axes, cuff)
         mirrored = 2.0 * along[:, :, None] * axes[:, None, :] - cuff[None]
         reach = (mirrored @ down).max(axis=1) + SLEEVE_AXIS_DROP_M
@@ -395,7 +444,9 @@ def _sleeve_along_side(side: str, label: str) -> Planner:
         # armpit, so up it leans in): with a steep sleeve and narrow shoulders the cloth
         # above the armpit is only a few centimetres deep.
         inside = seam_point - 0.005 * direction
-        return _axis_across(names, poly, inside, direction, wrist, label, (wrist,))
+        fold = _axis_across(names, poly, inside, direction, wrist, label, (wrist,))
+        return replace(fold, lays=((f"{side}-cuff", _mirrored(fold, wrist)),
+                                   (f"{side}-cuff-seam", _mirrored(fold, inner_corner))))
 
     return plan
 
@@ -405,7 +456,7 @@ def _bottom_over_top(first_side: int = 1) -> Planner:
     at the hem's two ends, which the side folds (numbered ``first_side`` and the next) made."""
     right, left = f"fold-{first_side}", f"fold-{first_side + 1}"
 
-    def plan(names: tuple[str, ...], poly: Polygon) -> Fold:
+    def plan(names: tuple[str, ...], poly: Polygon, inner: Inner) -> Fold:
         hem = (_at(names, poly, f"{right}-start"), _at(names, poly, f"{left}-end"))
         top = _mid(_at(names, poly, f"{right}-end"), _at(names, poly, f"{left}-start"))
         bottom = _mid(*hem)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -70,6 +71,8 @@ from state_machine.stages.arm_moves import (
     together,
 )
 from state_machine.stages.shipped_perception import shipped_perception
+
+_log = logging.getLogger("foldcell.stages.fold")
 
 CAMERA = "top"
 LAYER_LIFT_M = 0.005
@@ -221,8 +224,12 @@ class FoldStage:
         frame, fit = view.frame, view.fit
         done = int(state.get("done", 0))
         world = pixels_to_table(fit.polygon, frame.intrinsics, frame.camera_to_world)
+        # Points the folds made so far laid inside the garment (world metres): predicted
+        # where the folds put them, never seen (the outline no longer shows them).
+        laid = state.get("inner", {})
+        inner = {n: np.asarray(p, dtype=np.float64) for n, p in laid.items()}
         out = []
-        for fold in fold_options(state["category"], done, fit.names, world[:, :2]):
+        for fold in fold_options(state["category"], done, fit.names, world[:, :2], inner):
             start_px, end_px = world_to_pixels(np.stack([fold.start, fold.end]),
                                                frame.intrinsics, frame.camera_to_world)
             grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
@@ -236,6 +243,8 @@ class FoldStage:
                 "area_before": view.area, "area_after": float(np.count_nonzero(predicted)),
                 "expected": {n: [round(float(x), 2), round(float(y), 2)]
                              for n, (x, y) in expected.items()},
+                "inner": {**laid, **{n: [round(float(x), 4), round(float(y), 4)]
+                                     for n, (x, y) in fold.lays}},
             }))
         return out
 
@@ -263,6 +272,11 @@ class FoldStage:
                     try:
                         motion = plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
+                        # Only the last error reaches the stage record: the others are
+                        # what to read when a fold cannot be planned at all.
+                        _log.debug("%s (option %d, %s, arms %s) not planned: %s", fold.name,
+                                   option, "one hand" if merge else "both hands",
+                                   "swapped" if swap else "as assigned", exc.message)
                         error = exc
                         continue
                     return fold, {**pending, "option": option}, motion
@@ -292,6 +306,7 @@ class FoldStage:
         state["done"] = int(pending["fold"])
         state["model"] = pending["model"]
         state["seen"] = pending["expected"]
+        state["inner"] = pending.get("inner", state.get("inner", {}))
         # Which of fold_options was made, fold by fold (evaluation replays the sequence).
         state["options"] = [*state.get("options", []), int(pending.get("option", 0))]
         ctx.save(state)

@@ -180,6 +180,7 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
     names, poly = _pose(GarmentCategory.SHIRT, seed)
     body = cv2_contour(poly)
     assert fold_count("shirt") == 5
+    laid: dict[str, np.ndarray] = {}
     for s, side in ((1, "right"), (2, "left")):
         fold = plan_fold("shirt", s - 1, names, poly)
         _check_ends(names, poly, fold)
@@ -200,12 +201,21 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         assert (mirrored - armpit) @ inward > -CM
         if np.linalg.norm(inner - armpit) < np.linalg.norm(corner - armpit):
             assert cv2.pointPolygonTest(body, tuple(map(float, mirrored)), True) > -CM
+        # The fold lays the cuff's middle and its underarm corner there, inside the outline:
+        # the side fold holds the sleeve by them.
+        lays = dict(fold.lays)
+        assert set(lays) == {f"{side}-cuff", f"{side}-cuff-seam"}
+        np.testing.assert_allclose(lays[f"{side}-cuff-seam"], mirrored, atol=1e-9)
+        r = wrist - fold.start
+        np.testing.assert_allclose(lays[f"{side}-cuff"], fold.start + 2 * (r @ d) * d - r,
+                                   atol=1e-9)
+        laid.update(lays)
         names, poly = _fold(names, poly, fold, s)
     bl, br = _at(names, poly, "bottom-left"), _at(names, poly, "bottom-right")
     width = float(np.linalg.norm(bl - br))
     for s, side, seam_end, top in ((3, "right", "fold-1-start", "fold-1-end"),
                                    (4, "left", "fold-2-end", "fold-2-start")):
-        fold = plan_fold("shirt", s - 1, names, poly)
+        fold = plan_fold("shirt", s - 1, names, poly, laid)
         _check_ends(names, poly, fold)
         corner = _at(names, poly, f"bottom-{side}")
         k = names.index(f"bottom-{side}") + (1 if side == "right" else -1)
@@ -214,13 +224,19 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         seam_top = seam_end if seam_end in names else names[k % len(names)]
         assert _angle_deg(fold.direction, _at(names, poly, seam_top) - corner) < 1.0
         assert _off_axis(fold, corner) == pytest.approx(width / 4, abs=CM)
-        # Held at the side's two corners: the hem's and the top one the sleeve fold made,
-        # or the seam's top where that one lies nearer the axis than half the hem's corner
+        # Held at the folded sleeve's cuff, from its middle towards the seam (or the hem's
+        # corner, where all of it lies nearer the axis than half the corner), and at the
+        # top corner the sleeve fold made, or the seam's top where that one lies that near
         # (seeds 2 and 3: 5.1 and 4.3 cm against 12.8 and 12.0).
         corner_off = _off_axis(fold, corner)
+        cuff = [(1 - t) * laid[f"{side}-cuff"] + t * laid[f"{side}-cuff-seam"]
+                for t in np.linspace(0, 1, 11)]
+        far = [c for c in cuff if _off_axis(fold, c) >= TOP_GRASP_MIN_SHARE * corner_off]
+        low = far[0] if far else corner
         held = (_at(names, poly, top) if _off_axis(fold, _at(names, poly, top))
                 >= TOP_GRASP_MIN_SHARE * corner_off else _at(names, poly, seam_top))
-        assert np.allclose(fold.grasps, [corner, held])
+        assert np.allclose(fold.grasps, [low, held])
+        assert _side(fold, fold.grasps[0]) * _side(fold, corner) > 0
         assert _off_axis(fold, fold.grasps[1]) >= TOP_GRASP_MIN_SHARE * corner_off
         names, poly = _fold(names, poly, fold, s)
     _check_bottom_over_top(names, poly, plan_fold("shirt", 4, names, poly), 3)
