@@ -4,9 +4,11 @@ reported by their codes with the arms let go and back at rest."""
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
 import pytest
 
 from domain.cell import Cell
@@ -17,6 +19,7 @@ from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.fold_motion import CREASE_ALLOWANCE_M, ORIENTATIONS, TILTS_RAD
 from state_machine.context import StageContext, StageSettings
+from state_machine.stages import fold as fold_stage
 from state_machine.stages.arm_moves import PAIRED_ORIENTATIONS
 from state_machine.stages.fold import FoldStage
 from tests.support.table_world import FoldingArm, TableWorld, table_background
@@ -275,3 +278,23 @@ def test_one_arm_at_the_middle_comes_before_another_way_of_folding(perception) -
     first = next(c for c in run.commits if "pending" in c)["pending"]
     assert first["option"] == 0
     assert run.grasps() < 2 * run.world.folds_made
+
+
+def test_points_a_fold_lays_inside_the_garment_are_committed_for_the_folds_after_it(
+        perception, monkeypatch) -> None:
+    # A shirt's sleeve fold lays its cuff on the side, where the side fold then holds it: the
+    # stage commits the points each fold lays with the fold, and plans the next from them.
+    given: list[tuple[int, dict[str, Any]]] = []
+    plan = fold_stage.fold_options
+
+    def options(category, index, names, polygon, inner=None):
+        given.append((index, {n: tuple(p) for n, p in (inner or {}).items()}))
+        return [dataclasses.replace(f, lays=((f"mark-{index}", np.array([0.01 * index, 0.02])),))
+                for f in plan(category, index, names, polygon, inner)]
+
+    monkeypatch.setattr(fold_stage, "fold_options", options)
+    run = Run(perception)
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert dict(given) == {0: {}, 1: {"mark-0": (0.0, 0.02)}}
+    assert run.saved["inner"] == {"mark-0": [0.0, 0.02], "mark-1": [0.01, 0.02]}
