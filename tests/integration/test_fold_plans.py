@@ -105,12 +105,8 @@ def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCateg
     for s in range(2, fold_count(category) + 1):
         fold = plan_fold(category, s - 1, names, poly)
         _check_ends(names, poly, fold)
-        waist = (_at(names, poly, "top-left") + _at(names, poly, "fold-1-start")) / 2
-        far = poly[np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]]
-        end = far.mean(axis=0)
-        # Square to the length, halfway between the far end and the waist.
-        assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
-        assert _off_axis(fold, (waist + end) / 2) < CM
+        far = _check_in_half(poly, fold, (_at(names, poly, "top-left")
+                                          + _at(names, poly, "fold-1-start")) / 2)
         if s == 2:  # the legs' end brought up onto the waist, held at its corners
             assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
             assert not fold.open_edge
@@ -118,6 +114,16 @@ def test_bottoms_fold_one_leg_over_the_other_then_in_half(category: GarmentCateg
             assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, _open_end(names, poly)))
             assert fold.open_edge
         names, poly = _fold(names, poly, fold, s)
+
+
+def _check_in_half(poly: np.ndarray, fold: Fold, waist: np.ndarray) -> np.ndarray:
+    """A pair of shorts or pants folded in half: square to its length, halfway between its
+    waist's middle and its far end; returns the far end's two vertices."""
+    far = poly[np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]]
+    end = far.mean(axis=0)
+    assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
+    assert _off_axis(fold, (waist + end) / 2) < CM
+    return far
 
 
 def _open_end(names: list[str], poly: np.ndarray) -> np.ndarray:
@@ -340,11 +346,8 @@ def test_bottoms_may_fold_the_left_leg_over_the_right_and_go_on_from_there(
     assert "top-left" not in names
     fold = plan_fold(category, 1, names, poly)
     _check_ends(names, poly, fold)
-    waist = (_at(names, poly, "fold-1-end") + _at(names, poly, "top-right")) / 2
-    far = poly[np.argsort(-np.linalg.norm(poly - waist, axis=1))[:2]]
-    end = far.mean(axis=0)
-    assert _angle_deg(fold.direction, waist - end) == pytest.approx(90.0, abs=1.0)
-    assert _off_axis(fold, (waist + end) / 2) < CM
+    far = _check_in_half(poly, fold, (_at(names, poly, "fold-1-end")
+                                      + _at(names, poly, "top-right")) / 2)
     assert sorted(map(tuple, fold.grasps)) == sorted(map(tuple, far))
     # Held at the waist instead, its corners are those two.
     waist_over = fold_options(category, 1, names, poly)[1]
