@@ -4,7 +4,9 @@ A fold is its grasp points and its folding axis. The axis is given by its ends F
 on the garment's outline, ordered clockwise with the folded part between them, as the folded
 models of §3.7 take them. Each fold is planned from the vertices fitted before it: the full
 model before the first fold, the folded model after each (whose new vertices are named
-``fold-<s>-start`` and ``fold-<s>-end``). Per §3.9 no axis is placed from the shoulders.
+``fold-<s>-start`` and ``fold-<s>-end``), and from the points earlier folds laid inside the
+outline, where it no longer shows them (:attr:`Fold.lays`: a shirt's folded sleeve's cuff).
+Per §3.9 no axis is placed from the shoulders.
 
 Points are world metres on the table plane, (x, y) seen from above; polygons run clockwise
 as seen from above (a negative shoelace sum with y pointing away from the robot).
@@ -252,8 +254,10 @@ def _waist_ends(names: tuple[str, ...], poly: Polygon) -> tuple[Point, Point]:
     """The waist's ends of a pair of shorts or pants folded leg over leg: its remaining
     corner and the fold's end there (``fold-1-start`` after the right leg went over, whose
     axis runs clockwise from the waist round the right leg; ``fold-1-end`` after the left
-    leg, whose axis runs round it from the crotch)."""
-    if "top-right" in names:
+    leg, whose axis runs round it from the crotch). Which leg went over is told by which
+    waist corner is left; with both or neither fitted, the right leg is taken (the first
+    choice of :func:`fold_options`)."""
+    if "top-right" in names and "top-left" not in names:
         return _at(names, poly, "fold-1-end"), _at(names, poly, "top-right")
     return _at(names, poly, "top-left"), _at(names, poly, "fold-1-start")
 
