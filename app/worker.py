@@ -91,6 +91,26 @@ class InProcessLink(WorkerLink):
         return self.cell.devices()
 
 
+EXIT_GRACE_S = 2.0
+"""An orphaned worker exits this long after it began halting the arms, whether or not the halt
+returned: the stop is sent first, and the process's end stops what it simulates (a Zenoh
+device stops the motions of a controller whose liveliness token is gone). Killed with the
+API process, workers had stayed alive for over a minute in 3 of 5 crash-test trials, their
+halt never returning (the cause is not found yet)."""
+
+
+def halt_and_exit(cell: Cell) -> None:
+    """Halt every arm and exit the process, within :data:`EXIT_GRACE_S` whatever the halt
+    does."""
+    backstop = threading.Timer(EXIT_GRACE_S, os._exit, args=(1,))
+    backstop.daemon = True
+    backstop.start()
+    try:
+        cell.halt("api-gone")
+    finally:
+        os._exit(1)
+
+
 def _die_with_parent(parent: int, cell: Cell) -> None:
     """Stop the arms and exit when the API process dies, so no orphan keeps driving them.
 
@@ -99,8 +119,7 @@ def _die_with_parent(parent: int, cell: Cell) -> None:
     """
 
     def parent_gone(_signum: int, _frame: object) -> None:
-        cell.halt("api-gone")
-        os._exit(1)
+        halt_and_exit(cell)
 
     signal.signal(signal.SIGUSR1, parent_gone)
     if sys.platform.startswith("linux"):
@@ -140,8 +159,7 @@ def worker_main(settings: Settings, conn: Connection, parent_pid: int) -> None:
                 message = conn.recv()
             except (EOFError, OSError):
                 # The API process is gone: nothing may keep moving without it.
-                cell.halt("api-gone")
-                os._exit(1)
+                halt_and_exit(cell)
             op = message.get("op") if isinstance(message, dict) else None
             job_id = message.get("job_id") if isinstance(message, dict) else None
             if op == "halt":
