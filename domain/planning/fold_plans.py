@@ -23,6 +23,7 @@ import numpy.typing as npt
 from domain.errors import InvalidInput, PlanningFailed
 from domain.garments import GarmentCategory
 from domain.perception.folded_model import vertex_arcs
+from domain.perception.folding_axis import reflect
 from domain.planning.gfold import signed_distance
 
 Point = npt.NDArray[np.float64]
@@ -190,11 +191,13 @@ def _mid(p: Point, q: Point) -> Point:
     return out
 
 
-def _mirrored(fold: Fold, point: Point) -> Point:
-    """``point`` reflected across the fold's axis: where the fold lays it."""
-    d = fold.direction
-    normal = np.array([-d[1], d[0]])
-    out: Point = point - 2.0 * float((point - fold.start) @ normal) * normal
+def _as_far_as(fold: Fold, corner: Point, points: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """Whether each of ``points`` (K, 2) lies on ``corner``'s side of the fold's axis, at
+    least :data:`TOP_GRASP_MIN_SHARE` of the corner's distance from it."""
+    offset = signed_distance(np.vstack([corner, points]), fold.start,
+                             np.append(fold.direction, 0.0))
+    out: npt.NDArray[np.bool_] = (offset[1:] * np.sign(offset[0])
+                                  >= TOP_GRASP_MIN_SHARE * abs(offset[0]))
     return out
 
 
@@ -367,9 +370,7 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
             # axis (a simulated shirt's right side, held there, did not fold three times
             # running, seed 69). The side is then held at its seam's top instead, as far
             # from the axis as its bottom corner.
-            offset = signed_distance(np.stack([corner, held]), fold.start,
-                                     np.append(fold.direction, 0.0))
-            if offset[1] * np.sign(offset[0]) < TOP_GRASP_MIN_SHARE * abs(offset[0]):
+            if not _as_far_as(fold, corner, held[None])[0]:
                 fold = replace(fold, grasps=(corner, seam_top))
             # The sleeve folded along the side lies on it, joined to the body only at its
             # crease: held at the bottom corner and the top, the side carried it over on
@@ -397,9 +398,7 @@ def _cuff_grasp(inner: Inner, side: str, corner: Point, fold: Fold) -> Point | N
         return None
     share = np.linspace(0.0, 1.0, 11)[:, None]
     along = (1.0 - share) * np.asarray(middle) + share * np.asarray(seam)
-    reach = signed_distance(np.vstack([corner, along]), fold.start,
-                            np.append(fold.direction, 0.0))
-    enough = reach[1:] * np.sign(reach[0]) >= TOP_GRASP_MIN_SHARE * abs(reach[0])
+    enough = _as_far_as(fold, corner, along)
     if not enough.any():
         return None
     out: Point = along[int(np.argmax(enough))]
@@ -449,8 +448,8 @@ def _sleeve_along_side(side: str, label: str) -> Planner:
         # above the armpit is only a few centimetres deep.
         inside = seam_point - 0.005 * direction
         fold = _axis_across(names, poly, inside, direction, wrist, label, (wrist,))
-        return replace(fold, lays=((f"{side}-cuff", _mirrored(fold, wrist)),
-                                   (f"{side}-cuff-seam", _mirrored(fold, inner_corner))))
+        cuff, seam = reflect(np.stack([wrist, inner_corner]), np.stack([fold.start, fold.end]))
+        return replace(fold, lays=((f"{side}-cuff", cuff), (f"{side}-cuff-seam", seam)))
 
     return plan
 
