@@ -162,16 +162,19 @@ def plan_parts(ctx: StageContext, parts: Sequence[ArmFold]) -> Motion:
 
 
 def move(ctx: StageContext, trajectories: Mapping[str, Trajectory], timer: Timer,
-         what: str = "motion") -> None:
+         what: str = "motion", *, separating: bool = False) -> None:
     """Run ``trajectories`` together; raises ``PlanningFailed`` when an arm did not arrive
-    or touched anything but the table."""
+    or touched anything but the table. ``separating``: the arms touched each other before
+    this motion, which takes them apart; an arm that arrives having touched another arm on
+    the way has not failed (it could only leave by brushing it)."""
     t0 = time.perf_counter()
     results = ctx.execute_together(trajectories)
     timer.motion_s += time.perf_counter() - t0
+    allowed = {"table"} | (set(ctx.cell.arms) if separating else set())
     for arm, result in results.items():
         if not result.completed:
             raise PlanningFailed(f"the {arm} arm's {what} did not arrive: {result.message}")
-        hits = set(result.collisions) - {"table"}
+        hits = set(result.collisions) - allowed
         if hits:
             raise PlanningFailed(f"the {arm} arm's {what} touched {', '.join(sorted(hits))}")
 
@@ -192,13 +195,15 @@ def together(ctx: StageContext, timer: Timer, trajectories: Mapping[str, Traject
     return True
 
 
-def to_rest(ctx: StageContext, state: dict[str, Any], timer: Timer, arms: Sequence[str]) -> None:
+def to_rest(ctx: StageContext, state: dict[str, Any], timer: Timer, arms: Sequence[str], *,
+            separating: bool = False) -> None:
     """Each arm back to its rest pose: both at once where their paths, each planned around
     the other where it stands, keep apart all the way; otherwise one after the other
     (planned together without that check, two arms that had folded side by side met on
     their ways back). The arm nearer the robot goes first, out of the way of the one
     reaching past it; when its way is blocked (the other arm stands where it would go), the
-    other goes first. Raises the last planning error when no arm left can go."""
+    other goes first. Raises the last planning error when no arm left can go.
+    ``separating``: the arms may have touched each other (:func:`move`)."""
     planner = ctx.cell.require_planner()
     left = sorted((a for a in arms if a in state["rest"]),
                   key=lambda a: ctx.cell.arm(a).state().tcp.position[1])
@@ -210,7 +215,7 @@ def to_rest(ctx: StageContext, state: dict[str, Any], timer: Timer, arms: Sequen
             both = {}
         timer.planning_s += time.perf_counter() - t0
         if both and together(ctx, timer, both):
-            move(ctx, both, timer, "way to rest")
+            move(ctx, both, timer, "way to rest", separating=separating)
             return
     # Each round moves one arm or raises: the first arm, in order, whose way plans.
     while left:
@@ -220,7 +225,7 @@ def to_rest(ctx: StageContext, state: dict[str, Any], timer: Timer, arms: Sequen
             try:
                 plan = planner.plan(arm, Pose.from_list(state["rest"][arm]))
                 timer.planning_s += time.perf_counter() - t0
-                move(ctx, {arm: plan}, timer, "way to rest")
+                move(ctx, {arm: plan}, timer, "way to rest", separating=separating)
             except (IkFailed, PlanningFailed) as exc:
                 timer.planning_s += time.perf_counter() - t0
                 error = exc
@@ -248,11 +253,15 @@ def make_safe(ctx: StageContext, state: dict[str, Any], timer: Timer) -> None:
                       tcp.orientation)
             # Straight up is not the only way back: plan to rest anyway.
             with contextlib.suppress(IkFailed, PlanningFailed):
-                move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise")
+                move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise",
+                     separating=True)
     if "rest" not in state:
         return
     try:
-        to_rest(ctx, state, timer, sorted(ctx.cell.arms))
+        # A failure may have been the arms meeting (lagging their paths under the cloth's
+        # load, a g-fold's forearms touched with 14 cm planned between them: shorts, seed
+        # 71); their ways back start where they touch.
+        to_rest(ctx, state, timer, sorted(ctx.cell.arms), separating=True)
     except (IkFailed, PlanningFailed) as exc:
         stuck = [n for n in sorted(ctx.cell.arms) if n not in state["rest"] or not near_pose(
             ctx.cell.arm(n).state().tcp, Pose.from_list(state["rest"][n]))]

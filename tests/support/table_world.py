@@ -10,6 +10,7 @@ the silhouette in purple on a noisy brown table, through a pinhole 1.5 m above i
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 
@@ -75,6 +76,10 @@ class TableWorld(Camera, Planner, ArmGroup):
         # (folds made by then, arm) of every way planned to a grasp, in order
         self.grasp_plans: list[tuple[int, str]] = []
         self.together_refused = 0  # how many checks of arms moving together find them meeting
+        # How many g-folds the arms meet in (lagging their paths): every motion after that
+        # reports touching the other arm until the arms are back at rest.
+        self.gfolds_meeting = 0
+        self.touching = False
         self._carried: dict[str, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
 
     # -- Camera ---------------------------------------------------------------------------------
@@ -133,7 +138,17 @@ class TableWorld(Camera, Planner, ArmGroup):
     # -- ArmGroup and the physics of folding -----------------------------------------------
 
     def execute_together(self, trajectories: Mapping[str, Trajectory]) -> dict[str, Execution]:
-        return {arm: self.arms[arm].execute(traj) for arm, traj in trajectories.items()}
+        out = {arm: self.arms[arm].execute(traj) for arm, traj in trajectories.items()}
+        paths = {arm: self.paths.get(id(traj), []) for arm, traj in trajectories.items()}
+        if self.gfolds_meeting > 0 and len(out) == 2 and all(len(p) > 3 for p in paths.values()):
+            self.gfolds_meeting -= 1
+            self.touching = True
+        if self.touching:
+            out = {arm: dataclasses.replace(e, collisions=tuple(sorted(
+                {*e.collisions, *(a for a in self.arms if a != arm)}))) for arm, e in out.items()}
+            self.touching = not any(p and p[-1].position[2] >= REST_ABOVE_M
+                                    for p in paths.values())
+        return out
 
     def moved(self, arm: str, trajectory: Trajectory, holding: bool) -> None:
         """Called by an arm that ran ``trajectory``: a g-fold path, holding, carries cloth."""

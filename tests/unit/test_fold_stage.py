@@ -232,6 +232,23 @@ def test_an_arm_whose_way_to_rest_is_blocked_waits_for_the_other(perception) -> 
     assert "could not go back to rest" in outcome.message
 
 
+def test_arms_that_met_in_a_gfold_part_and_go_back_to_rest_for_the_next_attempt(
+        perception) -> None:
+    # The arms lag their paths under the cloth's load and touch mid-fold: the fold fails,
+    # and their ways back to rest, which start where they touch, brush each other too. They
+    # are back at rest all the same, so the attempt ends as a retry, and the next one folds.
+    run = Run(perception)
+    run.world.gfolds_meeting = 1
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.RETRY, outcome.message
+    assert outcome.code == "plan_failed"
+    assert "g-fold touched" in outcome.message
+    assert not run.world.touching  # both back at rest
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 2
+
+
 def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception) -> None:
     run = Run(perception)
     run.world.ik_fails_at = set(range(1, 10_000))  # every Cartesian path fails
