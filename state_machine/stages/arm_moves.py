@@ -20,6 +20,7 @@ from domain.errors import FoldcellError, IkFailed, PlanningFailed
 from domain.geometry import Pose
 from domain.motion import Trajectory
 from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold
+from domain.ports import Planner
 from state_machine.context import StageContext
 
 PAIRED_ORIENTATIONS = 3
@@ -131,6 +132,32 @@ def plan_part(ctx: StageContext, part: ArmFold) -> dict[str, Trajectory]:
     return next(part_plans(ctx, part))
 
 
+def _meeting(planner: Planner, plans: Mapping[str, Mapping[str, Trajectory]]
+             ) -> PlanningFailed | None:
+    """Why the arms' carries and retreats in ``plans``, run together, would meet; None when
+    they keep apart (``Planner.check_together``)."""
+    try:
+        for step in ("fold", "retreat"):
+            planner.check_together({arm: steps[step] for arm, steps in plans.items()})
+    except PlanningFailed as exc:
+        return exc
+    return None
+
+
+def plan_beside(ctx: StageContext, motion: Motion, part: ArmFold) -> dict[str, Trajectory]:
+    """``part`` planned anew around the other arms where they now stand (at their grasps),
+    at the first of its orientations whose carry and retreat, run together with the others'
+    in ``motion``, keep the arms apart; raises the last planning error when none does."""
+    planner = ctx.cell.require_planner()
+    error: FoldcellError | None = None
+    for plans in part_plans(ctx, part):
+        error = _meeting(planner, {**motion.plans, part.arm: plans})
+        if error is None:
+            return plans
+    assert error is not None  # an arm planning at no orientation raised from its plans
+    raise error
+
+
 def plan_parts(ctx: StageContext, parts: Sequence[ArmFold]) -> Motion:
     """Every arm's part, planned (:func:`part_plans`), at orientations whose carries and
     retreats, run together, keep the arms apart (``check_together``): for each of the first
@@ -150,13 +177,9 @@ def plan_parts(ctx: StageContext, parts: Sequence[ArmFold]) -> Motion:
     for plans in itertools.islice(part_plans(ctx, first), PAIRED_ORIENTATIONS):
         for other in seconds:
             motion = Motion(list(parts), {first.arm: plans, second.arm: other})
-            try:
-                for step in ("fold", "retreat"):
-                    planner.check_together(motion.step(step))
-            except PlanningFailed as exc:
-                error = exc
-                continue
-            return motion
+            error = _meeting(planner, motion.plans)
+            if error is None:
+                return motion
     assert error is not None  # an arm planning at no orientation raised from its plans
     raise error
 

@@ -64,7 +64,7 @@ from state_machine.stages.arm_moves import (
     Timer,
     make_safe,
     move,
-    plan_part,
+    plan_beside,
     plan_parts,
     record_rest,
     to_rest,
@@ -84,6 +84,12 @@ MAX_VERTEX_OFFSET_M = 0.10
 distance of where the fold should have put it (the restricted matching of §4.5); a fold
 that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
 grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
+class _NoWayBeside(PlanningFailed):
+    """A later arm's way to its grasp, planned anew with the first arm standing at its own
+    grasp, found none: raised before any gripper closed, so the fold can be taken back and
+    made another way."""
+
+
 @dataclass(frozen=True)
 class _View:
     """One top view and what the perception made of it."""
@@ -148,7 +154,8 @@ class FoldStage:
             t0 = time.perf_counter()
             options = self._plan(state, view, perception)
             timer.perception_s += time.perf_counter() - t0
-            fold, pending, motion = self._choose(ctx, options, view, timer)
+            fold, pending, motion = self._choose(ctx, options, view, timer,
+                                                 state.get("blocked", []))
             self._store_view(ctx, state, view, fold, f"fold {done + 1}: {fold.name}")
             ctx.progress(done / fold_count(category), f"fold {done + 1}: {fold.name}")
             # Before the arms move: the next view settles it. ``grasped`` turns true once
@@ -156,7 +163,20 @@ class FoldStage:
             # it, and the next view re-plans it without counting a failed check.
             state["pending"] = {**pending, "grasped": False}
             ctx.save(state)
-            self._fold(ctx, motion, timer, state)
+            try:
+                self._fold(ctx, motion, timer, state)
+            except _NoWayBeside as exc:
+                # Pants seed 92: its second arm's way to the open end, planned beside the
+                # first arm standing at its grasp there, failed in all three attempts, and
+                # the one-hand fold and the other fold after it were never tried. No
+                # gripper has closed: both arms go back to rest, and this way of making the
+                # fold (committed, so a restart skips it too) gives way to the next one.
+                _log.info("%s: %s; planned another way", fold.name, exc.message)
+                to_rest(ctx, state, timer, [p.arm for p in motion.parts])
+                state.pop("pending")
+                state["blocked"] = [*state.get("blocked", []),
+                                    {"way": pending["way"], "why": exc.message}]
+                ctx.save(state)
 
     def _perceive(self, ctx: StageContext, perception: SpreadPerception,
                   state: dict[str, Any], timer: Timer, again: _View | None = None,
@@ -249,13 +269,17 @@ class FoldStage:
         return out
 
     def _choose(self, ctx: StageContext, options: Sequence[tuple[Fold, dict[str, Any]]],
-                view: _View, timer: Timer) -> tuple[Fold, dict[str, Any], Motion]:
+                view: _View, timer: Timer, blocked: Sequence[dict[str, Any]] = ()
+                ) -> tuple[Fold, dict[str, Any], Motion]:
         """The first fold option, arm assignment and tool orientation per arm whose whole
         motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
-        several approach directions per grasp point); the last planning error if none."""
+        several approach directions per grasp point); the last planning error if none.
+        ``blocked``: the ways (``pending["way"]``: fold, option, one hand, arms swapped)
+        whose later arm found no way to its grasp beside the first, skipped."""
         frame = view.frame
         t0 = time.perf_counter()
         error: FoldcellError | None = None
+        skipped = [b["way"] for b in blocked]
         try:
             for option, (fold, pending) in enumerate(options):
                 grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
@@ -267,6 +291,9 @@ class FoldStage:
                 # alternative with two hands, across the strip again, 0.60 (seed 8).
                 merges = (False, True) if close_grasps(fold) else (False,)
                 for merge, swap in itertools.product(merges, (False, True)):
+                    way = [int(pending["fold"]), option, int(merge), int(swap)]
+                    if way in skipped:
+                        continue
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
                                       merge=merge)
                     try:
@@ -279,10 +306,11 @@ class FoldStage:
                                    "swapped" if swap else "as assigned", exc.message)
                         error = exc
                         continue
-                    return fold, {**pending, "option": option}, motion
+                    return fold, {**pending, "option": option, "way": way}, motion
         finally:
             timer.planning_s += time.perf_counter() - t0
-        assert error is not None
+        if error is None:  # every way was blocked beside the other arm
+            raise PlanningFailed(blocked[-1]["why"] if blocked else "no way to make the fold")
         raise error
 
     def _resolve(self, ctx: StageContext, perception: SpreadPerception, state: dict[str, Any],
@@ -342,8 +370,14 @@ class FoldStage:
             for k, part in enumerate(motion.parts):
                 if k > 0:
                     t0 = time.perf_counter()
-                    motion.plans[part.arm] = plan_part(ctx, part)
-                    timer.planning_s += time.perf_counter() - t0
+                    try:
+                        motion.plans[part.arm] = plan_beside(ctx, motion, part)
+                    except (PlanningFailed, IkFailed) as exc:
+                        raise _NoWayBeside(
+                            f"the {part.arm} arm has no way to its grasp beside the "
+                            f"{motion.parts[0].arm} arm at its own: {exc.message}") from exc
+                    finally:
+                        timer.planning_s += time.perf_counter() - t0
                 steps = motion.plans[part.arm]
                 move(ctx, {part.arm: steps["approach"]}, timer, "approach")
                 move(ctx, {part.arm: steps["down"]}, timer, "descent")

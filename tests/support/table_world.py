@@ -76,6 +76,13 @@ class TableWorld(Camera, Planner, ArmGroup):
         # (folds made by then, arm) of every way planned to a grasp, in order
         self.grasp_plans: list[tuple[int, str]] = []
         self.together_refused = 0  # how many checks of arms moving together find them meeting
+        # How many checks of two arms going to their grasps together find them meeting (each
+        # then goes in turn), and how many ways to a grasp are refused while the other arm
+        # stands at its own (those planned after such a check, until an arm goes to rest).
+        self.approaches_apart = 0
+        self.beside_refused = 0
+        self._ways_to_grasps: set[int] = set()
+        self._one_at_a_time = False
         # How many g-folds the arms meet in (lagging their paths): every motion after that
         # reports touching the other arm until the arms are back at rest.
         self.gfolds_meeting = 0
@@ -118,8 +125,16 @@ class TableWorld(Camera, Planner, ArmGroup):
                 self.rest_blocked -= 1
                 raise PlanningFailed(f"no collision-free IK solution for {arm} (scripted)")
             self.rest_plans.append(arm)
+            self._one_at_a_time = False
         else:
+            if self._one_at_a_time and self.beside_refused > 0:
+                self.beside_refused -= 1
+                raise PlanningFailed(f"no collision-free IK solution for {arm} beside the "
+                                     "other arm (scripted)")
             self.grasp_plans.append((self.folds_made, arm))
+            way = self._trajectory(arm, [goal])
+            self._ways_to_grasps.add(id(way))
+            return way
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
@@ -134,6 +149,11 @@ class TableWorld(Camera, Planner, ArmGroup):
         if self.together_refused > 0 and len(trajectories) > 1:
             self.together_refused -= 1
             raise PlanningFailed("the left and right arms would meet (scripted)")
+        approaches = all(id(t) in self._ways_to_grasps for t in trajectories.values())
+        if approaches and self.approaches_apart > 0 and len(trajectories) > 1:
+            self.approaches_apart -= 1
+            self._one_at_a_time = True
+            raise PlanningFailed("the arms' ways to their grasps would meet (scripted)")
 
     # -- ArmGroup and the physics of folding -----------------------------------------------
 

@@ -276,6 +276,44 @@ def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
     assert sorted(counts.values()) == [2, orientations]
 
 
+def test_a_second_arm_with_no_way_beside_the_first_is_taken_back_and_folded_another_way(
+        perception) -> None:
+    # The arms cannot go to their grasps together, so the first goes and stands at its
+    # grasp; the second, planned anew beside it, finds no way there. No gripper has closed:
+    # both go back to rest, that way is committed as blocked, and the fold is made another
+    # way (here the arms swapped, going to their grasps together) in the same attempt.
+    run = Run(perception)
+    run.world.approaches_apart = 1
+    run.world.beside_refused = 10_000
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 2
+    assert run.grasps() == 4  # two hands a fold, none closed on the way taken back
+    (blocked,) = run.saved["blocked"]
+    assert blocked["way"] == [1, 0, 0, 0]  # fold 1, option 0, both hands, as assigned
+    assert "no way to its grasp beside" in blocked["why"]
+    assert run.saved["rest"]  # and the arms were sent back to rest before the next way
+    assert {"left", "right"} <= set(run.world.rest_plans)
+
+
+def test_a_fold_with_every_way_blocked_beside_the_other_arm_is_a_planning_failure(
+        perception) -> None:
+    # A towel whose grasps lie 40 and 50 cm apart, too far for one hand: both of its folds'
+    # options, the arms as assigned and swapped, are taken back in turn, and then the stage
+    # gives up on the attempt without any gripper having closed.
+    run = Run(perception, towel=[(-0.25, -0.2), (0.25, -0.2), (0.25, 0.2), (-0.25, 0.2)])
+    run.world.approaches_apart = 10_000
+    run.world.beside_refused = 10_000
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.RETRY
+    assert outcome.code == "plan_failed"
+    assert "beside" in outcome.message
+    assert sorted(b["way"] for b in run.saved["blocked"]) == [
+        [1, option, 0, swap] for option in (0, 1) for swap in (0, 1)]
+    assert run.grasps() == 0
+    assert run.world.folds_made == 0
+
+
 def test_one_arm_at_the_middle_comes_before_another_way_of_folding(perception) -> None:
     # A narrow towel: its first fold holds the two corners of a 24 cm side, near enough for
     # one hand at their middle. Where the arms cannot take them together (every pairing
