@@ -84,6 +84,8 @@ MAX_VERTEX_OFFSET_M = 0.10
 distance of where the fold should have put it (the restricted matching of §4.5); a fold
 that leaves no such fit fails the check: a fold gone wrong, not a sloppy one (the final IoU
 grades those; a metre-wide towel's good folds land their corners 5–6 cm off)."""
+
+
 class _NoWayBeside(PlanningFailed):
     """A later arm's way to its grasp, planned anew with the first arm standing at its own
     grasp, found none: raised before any gripper closed, so the fold can be taken back and
