@@ -322,9 +322,10 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
     sleeve's end.
 
     A shirt, its sleeves already folded along the sides, names its vertices otherwise: the
-    side seam's upper end is the sleeve fold's end there (``armpit``), and the side is held
-    at its top corner, the sleeve fold's end on the shoulders (``top``), instead of a wrist;
-    at the seam's top where that end was not fitted or lies near the axis
+    side seam's upper end is the sleeve fold's end there (``armpit``; the axis then runs
+    square to the hem instead of along the seam, which the folded sleeve hides), and the
+    side is held at its top corner, the sleeve fold's end on the shoulders (``top``),
+    instead of a wrist; at the seam's top where that end was not fitted or lies near the axis
     (:data:`TOP_GRASP_MIN_SHARE`); and at the folded sleeve's cuff (the ``inner`` points
     ``<side>-cuff`` and ``<side>-cuff-seam`` its fold laid: :func:`_cuff_grasp`) instead
     of the bottom corner, where that lies as far from the axis.
@@ -359,8 +360,17 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
             held = seam_top
         else:
             held = _at(names, poly, top)
-        inside = point + 0.5 * (seam_top - corner)  # a point of the axis inside the body
-        fold = _axis_across(names, poly, inside, seam_top - corner, corner, label,
+        up = seam_top - corner
+        if top is not None:
+            # A shirt's side is folded square to its hem, not along the seam to the sleeve
+            # fold's end there: seen from above, the sleeve folded along the side bulges out
+            # past the seam, and that end is fitted on the bulge (seed 74: the axis leaned 6°
+            # out and the side folded in less at the shoulders than at the hem; the IoU after
+            # both sides 0.80, square to the hem 0.97).
+            normal = np.array([-hem[1], hem[0]]) / np.linalg.norm(hem)
+            up = float(np.linalg.norm(up)) * (normal if normal @ up > 0 else -normal)
+        inside = point + 0.5 * up  # a point of the axis inside the body
+        fold = _axis_across(names, poly, inside, up, corner, label,
                             (corner, held))
         if top is not None:
             # The sleeve fold's crease slants in from the seam to the shoulders, and its end

@@ -228,7 +228,10 @@ def test_a_shirt_folds_its_sleeves_along_the_sides_then_as_a_tshirt(seed: int) -
         # Dropped as straight, the sleeve fold's end on the seam: the side runs to the next
         # vertex up.
         seam_top = seam_end if seam_end in names else names[k % len(names)]
-        assert _angle_deg(fold.direction, _at(names, poly, seam_top) - corner) < 1.0
+        # Square to the hem, not along the seam to the sleeve fold's end: that end lies
+        # where the folded sleeve's edge bulges out past the seam.
+        hem = _at(names, poly, "bottom-left" if side == "right" else "fold-3-start") - corner
+        assert _angle_deg(fold.direction, hem) == pytest.approx(90.0, abs=1.0)
         assert _off_axis(fold, corner) == pytest.approx(width / 4, abs=CM)
         # Held at the folded sleeve's cuff, from its middle towards the seam (or the hem's
         # corner, where all of it lies nearer the axis than half the corner), and at the
@@ -353,3 +356,24 @@ def test_bottoms_may_fold_the_left_leg_over_the_right_and_go_on_from_there(
     waist_over = fold_options(category, 1, names, poly)[1]
     assert sorted(map(tuple, waist_over.grasps)) == sorted(
         map(tuple, [_at(names, poly, "fold-1-end"), _at(names, poly, "top-right")]))
+
+
+def test_a_shirt_side_fold_stays_square_to_the_hem_where_its_folded_sleeve_bulges() -> None:
+    # Seen from above, a sleeve folded along the side bulges out past the side seam, and the
+    # folded model's vertex there (the sleeve fold's end on the seam) is fitted on the bulge:
+    # an axis along the seam to it leaned 6° out (seed 74), and the side folded in less at
+    # the shoulders than at the hem.
+    names, poly = _pose(GarmentCategory.SHIRT, 3)
+    laid: dict[str, np.ndarray] = {}
+    for s in (1, 2):
+        fold = plan_fold("shirt", s - 1, names, poly)
+        laid.update(dict(fold.lays))
+        names, poly = _fold(names, poly, fold, s)
+    corner, other = _at(names, poly, "bottom-right"), _at(names, poly, "bottom-left")
+    hem = other - corner
+    inward = hem / np.linalg.norm(hem)
+    bulged = poly.copy()
+    bulged[names.index("fold-1-start")] -= 0.03 * inward  # 3 cm out past the seam
+    fold = plan_fold("shirt", 2, names, bulged, laid)
+    assert _angle_deg(fold.direction, hem) == pytest.approx(90.0, abs=0.5)
+    assert _off_axis(fold, corner) == pytest.approx(np.linalg.norm(hem) / 4, abs=CM)
