@@ -366,7 +366,9 @@ def _side_with_sleeve(side: str, label: str, *, armpit: str | None = None,
             # fold's end there: seen from above, the sleeve folded along the side bulges out
             # past the seam, and that end is fitted on the bulge (seed 74: the axis leaned 6°
             # out and the side folded in less at the shoulders than at the hem; the IoU after
-            # both sides 0.80, square to the hem 0.97).
+            # both sides 0.80, square to the hem 0.97). A departure from §3.9, which places
+            # the axis by the bottom corners and the armpit: the folded sleeve hides the
+            # armpit, so the hem's two corners alone place it.
             normal = np.array([-hem[1], hem[0]]) / np.linalg.norm(hem)
             up = float(np.linalg.norm(up)) * (normal if normal @ up > 0 else -normal)
         inside = point + 0.5 * up  # a point of the axis inside the body
