@@ -377,6 +377,24 @@ def _landmark_error(start: GarmentStart, now: Points2,
 
 # -- running --------------------------------------------------------------------------------
 
+def in_process_service(settings: Settings, repo: JobRepository, sim: SimCell,
+                       workspace: Workspace, notifier: EventNotifier,
+                       artifacts: FileArtifactStore) -> tuple[JobLifecycle, JobRunner]:
+    """The service's lifecycle and runner, in this process, on the simulated cell ``sim``
+    laying its scenes out through ``workspace`` and announcing to ``notifier``: jobs run
+    when ``runner.run`` is called, with the real stages."""
+    cell = sim.cell()
+    cell.workspace = workspace
+    wakeup = Wakeup()
+    link = InProcessLink(cell, wakeup)
+    lifecycle = JobLifecycle(cell=cell.name, repo=repo, registry=build_registry(settings),
+                             clock=SystemClock(), notifier=notifier, worker=link)
+    runner = JobRunner(lifecycle=lifecycle, cell=cell, artifacts=artifacts,
+                       stage_settings=stage_settings(settings), wakeup=wakeup)
+    link.runner = runner
+    return lifecycle, runner
+
+
 def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
              categories: Sequence[GarmentCategory],
              on_job: Callable[[JobScore], None] = lambda s: None,
@@ -397,17 +415,9 @@ def run_jobs(settings: Settings, *, scenario: Scenario, count: int, seed: int,
         sim = sim_cell(settings).connect()
         try:
             workspace = RecordingWorkspace(sim)
-            cell = sim.cell()
-            cell.workspace = workspace
-            wakeup = Wakeup()
-            link = InProcessLink(cell, wakeup)
             scorer = FoldScorer(repo, sim, workspace)
-            lifecycle = JobLifecycle(cell=cell.name, repo=repo,
-                                     registry=build_registry(settings), clock=SystemClock(),
-                                     notifier=scorer, worker=link)
-            runner = JobRunner(lifecycle=lifecycle, cell=cell, artifacts=artifacts,
-                               stage_settings=stage_settings(settings), wakeup=wakeup)
-            link.runner = runner
+            lifecycle, runner = in_process_service(settings, repo, sim, workspace, scorer,
+                                                   artifacts)
             for i in range(count):
                 category = categories[i % len(categories)]
                 job, _ = lifecycle.submit(scenario, [category], seed + i)

@@ -44,16 +44,12 @@ from adapters.storage.artifacts import FileArtifactStore
 from adapters.storage.engine import make_engine
 from adapters.storage.migrate import upgrade
 from adapters.storage.repository import SqlJobRepository
-from adapters.system_clock import SystemClock
-from app.bootstrap import build_registry, sim_cell, stage_settings
-from app.job_eval import FoldScorer, RecordingWorkspace, final_score
+from app.bootstrap import sim_cell
+from app.job_eval import FoldScorer, RecordingWorkspace, final_score, in_process_service
 from app.settings import Settings
-from app.worker import InProcessLink
 from domain.garments import GarmentCategory
 from domain.jobs import Job, NewEvent, Scenario, Stage
-from state_machine.lifecycle import JobLifecycle
-from state_machine.runner import SCENE_PROGRESS, STAGE_PROGRESS, JobRunner
-from state_machine.signals import Wakeup
+from state_machine.runner import SCENE_PROGRESS, STAGE_PROGRESS
 from state_machine.stages import fold as fold_stage
 
 SETTLE_STEPS = 48
@@ -159,8 +155,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         sim = sim_cell(settings).connect()
         try:
             workspace = RecordingWorkspace(sim)
-            cell = sim.cell()
-            cell.workspace = workspace
             if args.cmd == "snap":
                 scorer: FoldScorer = Snapshotter(repo, sim, workspace, after=args.after,
                                                  out=args.out, seed=seed, category=category)
@@ -168,16 +162,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 scorer = PartsPainter(repo, sim, workspace, prefix=args.parts)
             else:
                 scorer = FoldScorer(repo, sim, workspace)
-            wakeup = Wakeup()
-            link = InProcessLink(cell, wakeup)
-            lifecycle = JobLifecycle(cell=cell.name, repo=repo,
-                                     registry=build_registry(settings), clock=SystemClock(),
-                                     notifier=scorer, worker=link)
-            runner = JobRunner(lifecycle=lifecycle, cell=cell,
-                               artifacts=FileArtifactStore(args.artifacts
-                                                           or Path(tmp) / "artifacts"),
-                               stage_settings=stage_settings(settings), wakeup=wakeup)
-            link.runner = runner
+            artifacts = FileArtifactStore(args.artifacts or Path(tmp) / "artifacts")
+            lifecycle, runner = in_process_service(settings, repo, sim, workspace, scorer,
+                                                   artifacts)
             job, _ = lifecycle.submit(Scenario.SPREAD, [GarmentCategory(category)], seed)
             if snap is not None:
                 workspace.prepare(Scenario.SPREAD, [category], seed)
