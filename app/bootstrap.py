@@ -105,7 +105,7 @@ def sim_config(settings: Settings) -> SimConfig:
     s = settings.sim
     return SimConfig(gui=s.gui, time_step_s=s.time_step_s, table_texture=s.table_texture,
                      table_rgb=s.table_rgb, light_direction=s.light_direction, seed=s.seed,
-                     crease_memory=s.crease_memory)
+                     crease_memory=s.crease_memory, layer_ties=s.layer_ties)
 
 
 def sim_cell(settings: Settings, *, keep_scene: bool = False) -> SimCell:

@@ -119,6 +119,9 @@ class SimSettings(_Section):
     # A garment let go of flat on the table keeps that shape as its cloth's rest shape, as
     # real fabric takes a set where it is folded (see adapters/sim/crease_memory.py).
     crease_memory: bool = True
+    # In a spread scene, each folded layer is also tied to the layer it lies on where its
+    # creases are set: static friction between the layers (adapters/sim/crease_memory.py).
+    layer_ties: bool = True
 
     @field_validator("tshirt_mesh")
     @classmethod

@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from adapters.sim.barycentric import cover
 from adapters.sim.garment import SimGarment
 from adapters.sim.world import SimWorld
 
@@ -37,6 +38,14 @@ SETTLE_STEPS = 48
 gripper held at its thickness above the table drops onto it."""
 FLAT_MEDIAN_M = 0.02
 """A garment lies flat when half its vertices are this near the table or nearer..."""
+TIE_GAP_M = 0.02
+"""A vertex is tied to the layer below it when that layer lies this near below it or
+nearer: the simulated layers of a folded package stand 0.3-10 mm apart (their collision
+margins, a crease's curl)."""
+TIE_SAME_LAYER_M = 0.05
+"""...and when the triangle's nearest corner lay at least this much farther from it as laid
+out than it is now: nearer, it is the vertex's own layer (a crease's far side, a
+neighbour)."""
 FLAT_HIGH_M = 0.12
 """...and none is higher than this: a crease's loop stands up to about 10 cm (measured:
 a T-shirt's after its third fold), a garment hanging or falling from a gripper far more."""
@@ -48,13 +57,42 @@ def lies_flat(vertices: npt.NDArray[np.float64]) -> bool:
     return bool(np.median(z) <= FLAT_MEDIAN_M and np.max(z) <= FLAT_HIGH_M)
 
 
-def set_creases(world: SimWorld, garment: SimGarment) -> bool:
+def layer_ties(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
+               rest: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+    """(K, 3) tie triangles ``(v, a, b)``: each vertex ``v`` that lies on another layer, with
+    ``a`` and ``b`` the two corners nearest it of the triangle right below it (see the
+    module's docs). ``vertices`` (V, 3) world m now, ``triangles`` (F, 3) the cloth's mesh,
+    ``rest`` (V, 3) the vertices as laid out flat, by which layers are told apart."""
+    tris = vertices[triangles]  # (F, 3, 3)
+    inside, w = cover(vertices[:, :2], tris, tolerance=1e-6)  # (V, F)
+    z = (w * tris[None, :, :, 2]).sum(axis=-1)  # (V, F) the triangle's height under v
+    gap = vertices[:, 2:3] - z
+    corner_now = np.linalg.norm(vertices[:, None, None, :] - tris[None], axis=-1)  # (V, F, 3)
+    corner_rest = np.linalg.norm(rest[:, None, None, :] - rest[triangles][None], axis=-1)
+    other = (corner_rest - corner_now).min(axis=-1) >= TIE_SAME_LAYER_M
+    below = inside & other & (gap >= -1e-4) & (gap <= TIE_GAP_M)
+    if not below.any():
+        return np.zeros((0, 3), dtype=np.int64)
+    # The highest of them: the layer the vertex lies on, not one under that.
+    best = np.argmax(np.where(below, z, -np.inf), axis=1)
+    tied = np.flatnonzero(below.any(axis=1))
+    face = triangles[best[tied]]  # (K, 3)
+    nearest = np.argsort(corner_now[tied, best[tied]], axis=1)[:, :2]
+    corners = np.take_along_axis(face, nearest, axis=1)
+    return np.column_stack([tied, corners]).astype(np.int64)
+
+
+def set_creases(world: SimWorld, garment: SimGarment, *, ties: bool = False) -> bool:
     """Let the let-go ``garment`` settle, and, if it lies flat, make its shape its rest
-    shape (reload the cloth in it). Returns whether it did; the garment's ``body`` is then
-    the new one."""
+    shape (reload the cloth in it). ``ties``: tie each layer to the one it lies on
+    (:func:`layer_ties`). Returns whether it did; the garment's ``body`` is then the new
+    one."""
     world.step(SETTLE_STEPS)
     verts = garment.vertices(world)
     if not lies_flat(verts) or world.anchored(garment.body):
         return False
-    garment.reload(world, verts, "set")
+    extra = None
+    if ties:
+        extra = layer_ties(verts, garment.mesh.triangles, garment.mesh.vertices)
+    garment.reload(world, verts, "set", extra_triangles=extra)
     return True

@@ -63,12 +63,19 @@ class SimGarment:
         return {name: verts[i] for name, i in self.mesh.landmarks.items()}
 
     def reload(self, world: SimWorld, vertices: Points3, stem: str, *,
-               collision_margin_m: float | None = None) -> None:
+               collision_margin_m: float | None = None,
+               extra_triangles: npt.NDArray[np.int64] | None = None) -> None:
         """Load the cloth again (``SimWorld.reload_cloth``) in the shape ``vertices`` (V, 3)
         world metres, which becomes its springs' rest shape; ``body`` is then the new one.
-        ``stem``: the asset's name; ``collision_margin_m``: a new margin, else the old."""
+        ``stem``: the asset's name; ``collision_margin_m``: a new margin, else the old.
+        ``extra_triangles``: (K, 3) faces loaded besides the mesh's own, whose edges become
+        springs too (the crease memory's layer ties); the garment's ``mesh``, and the
+        triangles the world knows the cloth by, stay the mesh's own."""
         mesh = self.mesh
-        shaped = ClothMesh(vertices=vertices, triangles=mesh.triangles, uv=mesh.uv,
+        triangles = mesh.triangles
+        if extra_triangles is not None and len(extra_triangles):
+            triangles = np.concatenate([triangles, np.asarray(extra_triangles)], axis=0)
+        shaped = ClothMesh(vertices=vertices, triangles=triangles, uv=mesh.uv,
                            landmarks=mesh.landmarks, boundary=mesh.boundary)
         # A fresh name: PyBullet caches a loaded mesh by its path.
         path = write_obj(shaped, world.asset_dir / f"{world.new_asset_name(stem)}.obj")

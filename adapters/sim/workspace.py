@@ -99,9 +99,11 @@ class SimWorkspace(Workspace):
     def _let_go(self, cloth: int) -> None:
         """A gripper let go of ``cloth``: the garment keeps the shape it lies in
         (``adapters.sim.crease_memory``)."""
+        # Tied layers do not unfold: ties only where the scene holds no unfolding.
+        ties = self.world.config.layer_ties and self.scenario is Scenario.SPREAD
         for garment in self.garments:
             if garment.body == cloth:
-                set_creases(self.world, garment)
+                set_creases(self.world, garment, ties=ties)
                 return
 
     def reset(self) -> None:

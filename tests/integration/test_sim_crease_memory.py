@@ -12,7 +12,7 @@ import pytest
 from adapters.sim import folding
 from adapters.sim.cell import SimCell
 from adapters.sim.config import SimConfig
-from adapters.sim.crease_memory import lies_flat, set_creases
+from adapters.sim.crease_memory import layer_ties, lies_flat, set_creases
 from adapters.sim.garment import SimGarment
 from adapters.sim.workspace import _teleport_tool
 from domain.jobs import Scenario
@@ -94,6 +94,49 @@ def test_without_crease_memory_a_garment_keeps_its_cloth():
         cell.arms["left"].open_gripper()
         cell.world.step(48)
         assert _drift_without_gravity(cell, garment) > 0.05
+
+
+def test_each_vertex_of_a_folded_layer_is_tied_to_the_layer_under_it():
+    with SimCell(SimConfig(seed=7)) as cell:
+        assert len(layer_ties(*_shape(_towel(cell), cell))) == 0  # one layer: nothing to tie
+        garment = _folded_in_half(cell)
+        ties = layer_ties(*_shape(garment, cell))
+    laid = garment.mesh.vertices
+    folded_over = np.flatnonzero(laid[:, 0] > laid[:, 0].mean())
+    assert np.isin(ties[:, 0], folded_over).all()  # the top layer's vertices...
+    assert not np.isin(ties[:, 1:], folded_over).any()  # ...to the bottom layer's corners
+    assert len(ties) >= 0.8 * len(folded_over)  # all but those along the crease
+
+
+def _shape(garment: SimGarment, cell: SimCell) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return garment.vertices(cell.world), garment.mesh.triangles, garment.mesh.vertices
+
+
+def _top_layer_lifted_with_the_bottom_one(ties: bool) -> float:
+    """A towel folded in half and set, the bottom layer's free edge lifted 10 cm by one
+    vertex: how high (m) the top layer above it rises with it."""
+    with SimCell(SimConfig(seed=7)) as cell:
+        garment = _folded_in_half(cell)
+        assert set_creases(cell.world, garment, ties=ties)
+        laid, now = garment.mesh.vertices, garment.vertices(cell.world)
+        top = laid[:, 0] > laid[:, 0].mean()
+        edge = int(np.argmin(laid[:, 0]))
+        start = now[edge].copy()
+        hand = folding._invisible_static_body(cell.world, start)
+        cell.world.anchor(garment.body, edge, hand)
+        for lift in np.linspace(0.0, 0.1, 240):
+            p.resetBasePositionAndOrientation(hand, (start + np.array([0.0, 0.0, lift])).tolist(),
+                                              [0, 0, 0, 1], physicsClientId=cell.world.cid)
+            cell.world.step(1)
+        cell.world.step(60)
+        above = top & (np.linalg.norm(now[:, :2] - start[:2], axis=1) < 0.08)
+        return float(np.mean(garment.vertices(cell.world)[above, 2]))
+
+
+def test_a_layer_tied_to_the_one_under_it_is_lifted_with_it():
+    assert _top_layer_lifted_with_the_bottom_one(ties=True) > 0.03
+    # Untied, the bottom layer passes up through the top one, which stays on the table.
+    assert _top_layer_lifted_with_the_bottom_one(ties=False) < 0.01
 
 
 def test_only_a_garment_lying_flat_takes_a_set():
