@@ -46,6 +46,10 @@ TIE_SAME_LAYER_M = 0.05
 """...and when the triangle's nearest corner lay at least this much farther from it as laid
 out than it is now: nearer, it is the vertex's own layer (a crease's far side, a
 neighbour)."""
+ON_CLOTH_GAP_M = 0.001
+"""A vertex lies on cloth, not on the table, where a triangle not its own lies at least
+this far below it: far more than a crease's numerical noise, far less than the layers of a
+package stand apart (a towel folded in half by the set-up hinge: 1 cm)."""
 FLAT_HIGH_M = 0.12
 """...and none is higher than this: a crease's loop stands up to about 10 cm (measured:
 a T-shirt's after its third fold), a garment hanging or falling from a gripper far more."""
@@ -59,10 +63,18 @@ def lies_flat(vertices: npt.NDArray[np.float64]) -> bool:
 
 def layer_ties(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer],
                rest: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
-    """(K, 3) tie triangles ``(v, a, b)``: each vertex ``v`` that lies on another layer, with
-    ``a`` and ``b`` the two corners nearest it of the triangle right below it (see the
-    module's docs). ``vertices`` (V, 3) world m now, ``triangles`` (F, 3) the cloth's mesh,
-    ``rest`` (V, 3) the vertices as laid out flat, by which layers are told apart."""
+    """(K, 3) tie triangles ``(v, a, b)``: each vertex ``v`` that lies on a layer lying on
+    the table, with ``a`` and ``b`` the two corners nearest it of the triangle right below
+    it (see the module's docs). ``vertices`` (V, 3) world m now, ``triangles`` (F, 3) the
+    cloth's mesh, ``rest`` (V, 3) the vertices as laid out flat, by which layers are told
+    apart.
+
+    Only the second layer of a stack is tied, to the bottom one: tied all the way up, a
+    pair of pants' four layers bent as one thick sheet in their third fold, which dragged
+    the whole package over (seeds 77 and 97: IoU 0.16 and 0.40 after it; both folded to
+    0.8 or more untied), where real layers slide over each other at a crease. Two layers tied
+    bend as a towel's do (its second fold, a T-shirt's bottom over top); the sleeve a shirt
+    folds in along its side is such a second layer."""
     tris = vertices[triangles]  # (F, 3, 3)
     inside, w = cover(vertices[:, :2], tris, tolerance=1e-6)  # (V, F)
     z = (w * tris[None, :, :, 2]).sum(axis=-1)  # (V, F) the triangle's height under v
@@ -70,12 +82,20 @@ def layer_ties(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.inte
     corner_now = np.linalg.norm(vertices[:, None, None, :] - tris[None], axis=-1)  # (V, F, 3)
     corner_rest = np.linalg.norm(rest[:, None, None, :] - rest[triangles][None], axis=-1)
     other = (corner_rest - corner_now).min(axis=-1) >= TIE_SAME_LAYER_M
-    below = inside & other & (gap >= -1e-4) & (gap <= TIE_GAP_M)
-    if not below.any():
+    under = inside & other & (gap >= -1e-4)  # (V, F) another layer's triangle below v
+    # Whether a vertex lies on cloth at all: any triangle not its own below it, however near
+    # as laid out (within a few cm of a crease, the test above does not tell the layer under
+    # it from its own).
+    incident = (triangles[None, :, :] == np.arange(len(vertices))[:, None, None]).any(axis=2)
+    on_cloth = (inside & ~incident & (gap >= ON_CLOTH_GAP_M)).any(axis=1)
+    # The layer the vertex lies on is the highest below it, not one under that; it must lie
+    # near it, and on the table.
+    best = np.argmax(np.where(under, z, -np.inf), axis=1)
+    rows = np.arange(len(vertices))
+    bare = ~on_cloth[triangles].any(axis=1)  # (F,) triangles lying on the table
+    tied = np.flatnonzero(under.any(axis=1) & (gap[rows, best] <= TIE_GAP_M) & bare[best])
+    if not len(tied):
         return np.zeros((0, 3), dtype=np.int64)
-    # The highest of them: the layer the vertex lies on, not one under that.
-    best = np.argmax(np.where(below, z, -np.inf), axis=1)
-    tied = np.flatnonzero(below.any(axis=1))
     face = triangles[best[tied]]  # (K, 3)
     nearest = np.argsort(corner_now[tied, best[tied]], axis=1)[:, :2]
     corners = np.take_along_axis(face, nearest, axis=1)
