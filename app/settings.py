@@ -119,7 +119,7 @@ class SimSettings(_Section):
     # A garment let go of flat on the table keeps that shape as its cloth's rest shape, as
     # real fabric takes a set where it is folded (see adapters/sim/crease_memory.py).
     crease_memory: bool = True
-    # In a spread scene, each folded layer is also tied to the layer it lies on where its
+    # In a spread scene, a layer lying on the bottom layer is also tied to it where its
     # creases are set: static friction between the layers (adapters/sim/crease_memory.py).
     layer_ties: bool = True
 

@@ -55,7 +55,7 @@ class SimConfig:
     # A garment let go of flat on the table keeps that shape as its rest shape: real fabric
     # takes a set and stays on the layer it was laid on (adapters.sim.crease_memory).
     crease_memory: bool = True
-    # ...and, in a spread scene, stays on the layer it lies on, tied to it where the crease
-    # memory sets it (static friction between the layers; adapters.sim.crease_memory).
+    # ...and, in a spread scene, a layer lying on the bottom layer stays on it, tied to it
+    # where the crease memory sets it (static friction; adapters.sim.crease_memory).
     layer_ties: bool = True
     seed: int = 0

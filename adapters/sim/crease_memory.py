@@ -43,7 +43,7 @@ TIE_GAP_M = 0.02
 nearer: the simulated layers of a folded package stand 0.3-10 mm apart (their collision
 margins, a crease's curl)."""
 TIE_SAME_LAYER_M = 0.05
-"""...and when the triangle's nearest corner lay at least this much farther from it as laid
+"""...and when each corner of the triangle lay at least this much farther from it as laid
 out than it is now: nearer, it is the vertex's own layer (a crease's far side, a
 neighbour)."""
 ON_CLOTH_GAP_M = 0.001
@@ -104,7 +104,7 @@ def layer_ties(vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.inte
 
 def set_creases(world: SimWorld, garment: SimGarment, *, ties: bool = False) -> bool:
     """Let the let-go ``garment`` settle, and, if it lies flat, make its shape its rest
-    shape (reload the cloth in it). ``ties``: tie each layer to the one it lies on
+    shape (reload the cloth in it). ``ties``: tie a layer lying on the bottom layer to it
     (:func:`layer_ties`). Returns whether it did; the garment's ``body`` is then the new
     one."""
     world.step(SETTLE_STEPS)
