@@ -58,3 +58,20 @@ def yawed(q: Quaternion, yaw: float) -> Quaternion:
     x, y, z, w = q
     # (0, 0, sz, cz) ⊗ (x, y, z, w)
     return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)
+
+
+def slerp(a: Quaternion, b: Quaternion, t: float) -> Quaternion:
+    """The orientation a share ``t`` in [0, 1] of the way from ``a`` to ``b``, turning about
+    one axis at a constant rate (spherical linear interpolation; the shorter way round)."""
+    dot = sum(x * y for x, y in zip(a, b, strict=True))
+    sign = -1.0 if dot < 0.0 else 1.0
+    dot *= sign
+    if dot > 0.9995:  # nearly one orientation: the straight blend, renormalised, is as good
+        wa, wb = 1.0 - t, t * sign
+    else:
+        theta = math.acos(dot)
+        wa = math.sin((1.0 - t) * theta) / math.sin(theta)
+        wb = sign * math.sin(t * theta) / math.sin(theta)
+    q = [wa * x + wb * y for x, y in zip(a, b, strict=True)]
+    norm = math.sqrt(sum(v * v for v in q))
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)

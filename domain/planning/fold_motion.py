@@ -4,7 +4,9 @@ Each grasp point goes to the arm on its side of the table (the right arm takes t
 further to +x). An arm approaches from above, descends to the cloth, closes, follows its
 g-fold path over the axis (:func:`~domain.planning.gfold.gfold_waypoints`), opens and
 rises. Several tool orientations are offered per grasp point, the first facing away from
-the axis, so that a planner that cannot reach one may reach another (§3.9).
+the axis, so that a planner that cannot reach one may reach another (§3.9). Each is kept
+for the whole fold; where none plans, the wrist may turn along the carry instead
+(``arm_folds(..., turning=True)``).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from domain.errors import InvalidInput
-from domain.geometry import Pose, Quaternion
+from domain.geometry import Pose, Quaternion, slerp
 from domain.planning.fold_plans import Fold
 from domain.planning.gfold import (
     PEAK_HEIGHT_M,
@@ -53,6 +55,15 @@ TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
 """Each yaw straight down, then leaning away from the robot (+y), then towards it: measured
 by IK on a 10 cm grid, the Pandas reach 10 cm further across the table with the wrist held
 back, and the table right in front of their bases with the wrist held out."""
+TURNS_RAD = tuple((a, b) for a in TILTS_RAD for b in TILTS_RAD if a != b)
+"""The wrist's tilts at the grasp and where the carry ends, for a fold that plans at no
+orientation kept throughout (``arm_folds(..., turning=True)``): a garment as long as the
+table is deep, folded along its length, is grasped right in front of an arm's base, which
+the tool reaches only leaning one way, and laid down a metre away, which it reaches only
+leaning the other (measured: three large towels of the crash soak, 1.0-1.2 m by 0.9 m,
+seeds 9, 10 and 17, planned no fold at all, whichever arm held which corner; with the wrist
+turning, each was folded twice, to IoU 0.86, 0.88 and 0.83). The tool turns about the
+fingers' closing axis, which stays level, so the pinch holds the cloth as before."""
 ARMS_PIVOT_XY = (0.0, -1.0)
 """A point behind the arms' bases (world metres; the table's centre is the origin, the arms
 stand at its -y edge), about which the grasp points' bearings assign the arms."""
@@ -104,7 +115,11 @@ class ArmFold:
     path: Points3
     """The g-fold waypoints after the grasp, the last one where the gripper opens."""
     orientations: tuple[Quaternion, ...]
-    """The tool orientations to try, best first; one is kept for the whole fold."""
+    """The tool orientations at the grasp to try, best first."""
+    end_orientations: tuple[Quaternion, ...] = ()
+    """Per entry of :attr:`orientations`, the tool's orientation where the carry ends and the
+    hand rises, the wrist turning to it along the carry in step with the distance covered;
+    empty: each orientation is kept for the whole fold."""
 
     @property
     def above(self) -> Point3:
@@ -120,12 +135,34 @@ class ArmFold:
 
     def pose(self, xyz: npt.ArrayLike, orientation: int) -> Pose:
         """The tool at ``xyz`` with the ``orientation``-th of :attr:`orientations`."""
-        x, y, z = (float(v) for v in np.asarray(xyz, dtype=np.float64))
-        return Pose((x, y, z), self.orientations[orientation])
+        return _pose(xyz, self.orientations[orientation])
+
+    def end_orientation(self, orientation: int) -> Quaternion:
+        """Where the ``orientation``-th way's carry ends, the tool's orientation."""
+        return (self.end_orientations[orientation] if self.end_orientations
+                else self.orientations[orientation])
 
     def fold_poses(self, orientation: int) -> list[Pose]:
-        """The g-fold path as tool poses, for ``Planner.cartesian``."""
-        return [self.pose(w, orientation) for w in self.path]
+        """The g-fold path as tool poses, for ``Planner.cartesian``: at the grasp's
+        orientation throughout, or turning to :meth:`end_orientation` in step with the
+        distance covered."""
+        start, end = self.orientations[orientation], self.end_orientation(orientation)
+        if start == end:
+            return [_pose(w, start) for w in self.path]
+        legs = np.linalg.norm(np.diff(np.vstack([self.grasp, self.path]), axis=0), axis=1)
+        covered = np.cumsum(legs)
+        share = covered / covered[-1] if covered[-1] > 0.0 else np.ones_like(covered)
+        return [_pose(w, slerp(start, end, float(t))) for w, t in zip(self.path, share,
+                                                                       strict=True)]
+
+    def retreat_pose(self, orientation: int) -> Pose:
+        """The tool risen from where the carry ended, as it ended."""
+        return _pose(self.retreat, self.end_orientation(orientation))
+
+
+def _pose(xyz: npt.ArrayLike, orientation: Quaternion) -> Pose:
+    x, y, z = (float(v) for v in np.asarray(xyz, dtype=np.float64))
+    return Pose((x, y, z), orientation)
 
 
 def assign_arms(points: Sequence[npt.ArrayLike], *, swap: bool = False) -> list[str]:
@@ -159,7 +196,8 @@ def close_grasps(fold: Fold) -> bool:
 
 def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.0,
               peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False,
-              merge: bool = True, grasp_height_m: float = GRASP_HEIGHT_M) -> list[ArmFold]:
+              merge: bool = True, grasp_height_m: float = GRASP_HEIGHT_M,
+              turning: bool = False) -> list[ArmFold]:
     """The arms' parts in ``fold`` (thesis §3.8, Fig. 3.10).
 
     ``surface_z``: the cloth's height (m) at each grasp point, from depth (NaN: unknown, the
@@ -172,7 +210,10 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     most a quarter of the grasp point's distance from the axis) and lifts and lays down
     its layers straight, by :data:`LAYER_DROP_M`. ``grasp_height_m``: the tool centre above
     the surface when the gripper closes (:data:`GRASP_HEIGHT_M`; an unfolding grasp slides
-    the fingertips between two layers, ``domain.planning.unfold_plans``).
+    the fingertips between two layers, ``domain.planning.unfold_plans``). ``turning``: instead
+    of the orientations kept for the whole fold, those whose wrist turns along the carry from
+    one of :data:`TILTS_RAD` to another (:data:`TURNS_RAD`), for a fold that plans at none
+    of the first.
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
@@ -211,8 +252,13 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
             other = np.append(grasps[1 - k] - g, 0.0)
             first = approach_orientations(ORIENTATIONS, towards=other)
             yaws = first + [q for q in yaws if not any(_same(q, f) for f in first)]
-        orientations = tuple(tilted(q, t) for t in TILTS_RAD for q in yaws)
-        out.append(ArmFold(arm, grasp, path, orientations))
+        if turning:
+            pairs = [(tilted(q, t0), tilted(q, t1)) for t0, t1 in TURNS_RAD for q in yaws]
+            out.append(ArmFold(arm, grasp, path, tuple(a for a, _ in pairs),
+                               tuple(b for _, b in pairs)))
+        else:
+            out.append(ArmFold(arm, grasp, path,
+                               tuple(tilted(q, t) for t in TILTS_RAD for q in yaws)))
     return out
 
 

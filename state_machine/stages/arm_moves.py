@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from domain.errors import FoldcellError, IkFailed, PlanningFailed
-from domain.geometry import Pose
+from domain.geometry import Pose, Quaternion
 from domain.motion import Trajectory
 from domain.planning.fold_motion import APPROACH_HEIGHT_M, ArmFold
 from domain.ports import Planner
@@ -109,13 +109,24 @@ def part_plans(ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajector
     planner = ctx.cell.require_planner()
     error: FoldcellError | None = None
     found = False
-    for k in range(len(part.orientations)):
+    # A wrist turning along its carry (ArmFold.end_orientations) offers each grasp
+    # orientation several times: its approach and descent are planned once.
+    reached: dict[Quaternion, tuple[Trajectory, Trajectory] | FoldcellError] = {}
+    for k, at_grasp in enumerate(part.orientations):
         try:
-            approach = planner.plan(part.arm, part.pose(part.above, k))
-            down = planner.cartesian(part.arm, [part.pose(part.grasp, k)],
-                                     start=approach.positions[-1])
+            if at_grasp not in reached:
+                try:
+                    approach = planner.plan(part.arm, part.pose(part.above, k))
+                    reached[at_grasp] = (approach, planner.cartesian(
+                        part.arm, [part.pose(part.grasp, k)], start=approach.positions[-1]))
+                except (PlanningFailed, IkFailed) as exc:
+                    reached[at_grasp] = exc
+            got = reached[at_grasp]
+            if isinstance(got, FoldcellError):
+                raise got
+            approach, down = got
             fold = planner.cartesian(part.arm, part.fold_poses(k), start=down.positions[-1])
-            retreat = planner.cartesian(part.arm, [part.pose(part.retreat, k)],
+            retreat = planner.cartesian(part.arm, [part.retreat_pose(k)],
                                         start=fold.positions[-1])
         except (PlanningFailed, IkFailed) as exc:
             error = exc

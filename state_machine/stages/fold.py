@@ -283,7 +283,12 @@ class FoldStage:
         error: FoldcellError | None = None
         skipped = [b["way"] for b in blocked]
         try:
-            for option, (fold, pending) in enumerate(options):
+            # Every way with the wrist kept at one orientation for the whole fold first (the
+            # motion every fold was measured with), then every way with it turning along the
+            # carry, for a garment reaching from right in front of the arms' bases to the
+            # table's far side (fold_motion.TURNS_RAD).
+            for turning, (option, (fold, pending)) in itertools.product(
+                    (False, True), enumerate(options)):
                 grasp_px = world_to_pixels(np.stack(fold.grasps), frame.intrinsics,
                                            frame.camera_to_world)
                 surface = list(heights_at(frame, grasp_px))
@@ -297,15 +302,16 @@ class FoldStage:
                     if way in skipped:
                         continue
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
-                                      merge=merge)
+                                      merge=merge, turning=turning)
                     try:
                         motion = plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
                         # Only the last error reaches the stage record: the others are
                         # what to read when a fold cannot be planned at all.
-                        _log.debug("%s (option %d, %s, arms %s) not planned: %s", fold.name,
-                                   option, "one hand" if merge else "both hands",
-                                   "swapped" if swap else "as assigned", exc.message)
+                        _log.debug("%s (option %d, %s, arms %s%s) not planned: %s",
+                                   fold.name, option, "one hand" if merge else "both hands",
+                                   "swapped" if swap else "as assigned",
+                                   ", wrist turning" if turning else "", exc.message)
                         error = exc
                         continue
                     return fold, {**pending, "option": option, "way": way}, motion

@@ -69,6 +69,10 @@ class TableWorld(Camera, Planner, ArmGroup):
         self.folds_made = 0
         self.ik_fails_at: set[int] = set()  # the cartesian calls (numbered) that fail
         self.cartesian_calls = 0
+        # Carries (Cartesian paths of more than one waypoint) refused unless the wrist turns
+        # along them: a garment reaching from in front of the arms' bases to the far side.
+        self.carries_need_turning = False
+        self.turning_carries: list[list[Pose]] = []
         self.plans_fail_after: int | None = None  # folds made, after which nothing plans
         self.slide_m = (0.0, 0.0)  # how far the whole cloth slides (x, y) in each fold
         self.rest_blocked = 0  # ways to rest refused (the other arm in the way) before any plans
@@ -142,6 +146,10 @@ class TableWorld(Camera, Planner, ArmGroup):
         self.cartesian_calls += 1
         if self.cartesian_calls in self.ik_fails_at:
             raise IkFailed(f"no IK solution for {arm} (scripted)")
+        if len(waypoints) > 1 and waypoints[0].orientation != waypoints[-1].orientation:
+            self.turning_carries.append(list(waypoints))
+        elif len(waypoints) > 1 and self.carries_need_turning:
+            raise IkFailed(f"no IK solution for {arm} at one orientation (scripted)")
         return self._trajectory(arm, waypoints)
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:

@@ -19,6 +19,7 @@ from domain.planning.fold_motion import (
     ORIENTATIONS,
     PEAK_SHARE,
     TILTS_RAD,
+    TURNS_RAD,
     arm_folds,
     assign_arms,
     close_grasps,
@@ -103,6 +104,50 @@ def test_every_yaw_is_offered_straight_down_and_leaning() -> None:
     for q in part.orientations:
         assert math.isclose(sum(v * v for v in q), 1.0, rel_tol=1e-6)
     assert len(set(part.orientations)) == len(part.orientations)
+
+
+def test_kept_whole_an_orientation_is_the_tools_from_grasp_to_retreat() -> None:
+    part = arm_folds(FOLD, [0.0, 0.0])[0]
+    assert part.end_orientations == ()
+    for k, q in enumerate(part.orientations):
+        assert {p.orientation for p in part.fold_poses(k)} == {q}
+        assert part.retreat_pose(k).orientation == q
+
+
+def test_with_the_wrist_turning_each_yaw_leans_one_way_at_the_grasp_and_another_at_the_end(
+        ) -> None:
+    plain = arm_folds(FOLD, [0.0, 0.0])[0]
+    part = arm_folds(FOLD, [0.0, 0.0], turning=True)[0]
+    ways = ORIENTATIONS * len(TURNS_RAD)
+    assert len(part.orientations) == len(part.end_orientations) == ways
+    # Every orientation the plain fold offers is a grasp's and an end's here, never both
+    # for one way.
+    assert set(part.orientations) == set(part.end_orientations) == set(plain.orientations)
+    length = np.cumsum(np.linalg.norm(np.diff(np.vstack([part.grasp, part.path]), axis=0),
+                                      axis=1))
+    for k in range(ways):
+        start, end = part.orientations[k], part.end_orientation(k)
+        assert start != end
+        poses = part.fold_poses(k)
+        assert poses[-1].orientation == pytest.approx(end)
+        assert part.retreat_pose(k).orientation == end
+        # It turns about the fingers' closing axis, which stays level, in step with the
+        # distance covered.
+        closing = [_tool_y(p.orientation) for p in poses]
+        assert np.allclose(closing, _tool_y(start), atol=1e-6)
+        total = _angle(start, end)
+        for p, covered in zip(poses, length, strict=True):
+            assert _angle(start, p.orientation) == pytest.approx(total * covered / length[-1],
+                                                                 rel=0.01, abs=1e-6)
+
+
+def _tool_y(q: tuple[float, float, float, float]) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)])
+
+
+def _angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return 2.0 * math.acos(min(1.0, abs(sum(x * y for x, y in zip(a, b, strict=True)))))
 
 
 def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:

@@ -5,6 +5,8 @@ reported by their codes with the arms let go and back at rest."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 from datetime import UTC, datetime
 from typing import Any
 
@@ -17,7 +19,12 @@ from domain.jobs import Job, Scenario, Stage
 from domain.motion import Grasp
 from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
-from domain.planning.fold_motion import CREASE_ALLOWANCE_M, ORIENTATIONS, TILTS_RAD
+from domain.planning.fold_motion import (
+    CREASE_ALLOWANCE_M,
+    ORIENTATIONS,
+    TILTS_RAD,
+    TURNS_RAD,
+)
 from state_machine.context import StageContext, StageSettings
 from state_machine.stages import fold as fold_stage
 from state_machine.stages.arm_moves import PAIRED_ORIENTATIONS
@@ -259,6 +266,28 @@ def test_an_unreachable_gfold_is_an_ik_failure_before_anything_moves(perception)
     assert run.world.folds_made == 0
     # The only motion is the arms' way back to rest, planned (not Cartesian).
     assert all(a.count("close_gripper") == 0 for a in run.arms.values())
+
+
+def test_a_fold_no_orientation_carries_whole_is_made_with_the_wrist_turning(perception) -> None:
+    # No carry plans with the tool kept at one orientation (a garment grasped right in front
+    # of an arm's base and laid down a metre away): every way is tried so first, then with
+    # the wrist turning along the carry, and the towel is folded so.
+    run = Run(perception)
+    run.world.carries_need_turning = True
+    outcome = run.attempt()
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    assert run.world.folds_made == 2
+    # Each arm's carry of each fold turned steadily, by no more than the tilts are apart.
+    assert len(run.world.turning_carries) >= 4
+    widest = max(abs(a - b) for a, b in TURNS_RAD)
+    for carry in run.world.turning_carries:
+        turned = [_angle(carry[0].orientation, w.orientation) for w in carry]
+        assert 0.0 < turned[-1] <= widest + 1e-6
+        assert all(b >= a - 1e-9 for a, b in itertools.pairwise(turned))
+
+
+def _angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return 2.0 * math.acos(min(1.0, abs(sum(x * y for x, y in zip(a, b, strict=True)))))
 
 
 def test_the_second_arm_is_planned_once_for_all_of_the_first_arms_orientations(
