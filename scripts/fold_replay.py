@@ -159,6 +159,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 scorer: FoldScorer = Snapshotter(repo, sim, workspace, after=args.after,
                                                  out=args.out, seed=seed, category=category)
             elif args.parts:
+                if category not in ("tshirt", "shirt"):
+                    raise SystemExit(f"--parts draws a top's sleeves; a {category} has none")
                 scorer = PartsPainter(repo, sim, workspace, prefix=args.parts)
             else:
                 scorer = FoldScorer(repo, sim, workspace)

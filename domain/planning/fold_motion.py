@@ -49,6 +49,12 @@ ended at IoU 0.65 (0.65 too moved to its best place on the table: its shape, not
 grasps 3 cm in everywhere gave 0.85 there, and a towel's second fold 0.92 against 0.84
 (seed 60), but they shortened folds held at creases and first folds (a T-shirt 0.65
 against 0.78, seed 63)."""
+MISS_INSET_M = 0.02
+"""After a gripper closed on nothing, each grasp of that fold goes this much further into
+the cloth per miss: towards the axis and, along it, towards its middle. A grasp inset towards
+the axis alone is still on the outline at a corner: a large towel's strip, its end's edge
+pulled in by the first fold, was missed three times 1 mm inside it, the nearest cloth 3.4 cm
+from the fingers (crash soak, seed 7)."""
 ORIENTATIONS = 5
 """Yaws of the tool offered per grasp point (§3.9)."""
 TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
@@ -197,7 +203,7 @@ def close_grasps(fold: Fold) -> bool:
 def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.0,
               peak_height_m: float = PEAK_HEIGHT_M, swap: bool = False,
               merge: bool = True, grasp_height_m: float = GRASP_HEIGHT_M,
-              turning: bool = False) -> list[ArmFold]:
+              turning: bool = False, misses: int = 0) -> list[ArmFold]:
     """The arms' parts in ``fold`` (thesis §3.8, Fig. 3.10).
 
     ``surface_z``: the cloth's height (m) at each grasp point, from depth (NaN: unknown, the
@@ -213,7 +219,8 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     the fingertips between two layers, ``domain.planning.unfold_plans``). ``turning``: instead
     of the orientations kept for the whole fold, those whose wrist turns along the carry from
     one of :data:`TILTS_RAD` to another (:data:`TURNS_RAD`), for a fold that plans at none
-    of the first.
+    of the first. ``misses``: how many times a gripper has closed on nothing at this fold;
+    each moves every grasp :data:`MISS_INSET_M` further into the cloth.
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
@@ -236,8 +243,13 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         towards_axis = -np.sign(offset) * normal
         inset = OPEN_EDGE_INSET_M if fold.open_edge else GRASP_INSET_M
         # Never past the axis: a grasp nearer it than that stays short of it.
-        inset = min(inset, 0.5 * abs(offset))
+        inset = min(inset + misses * MISS_INSET_M, 0.5 * abs(offset))
         xy = g + inset * towards_axis
+        if misses:
+            # ...and off the outline's other edge at a corner: along the axis, towards the
+            # middle of where it crosses the garment.
+            along = float(np.dot(xy - (fold.start + fold.end) / 2.0, direction))
+            xy = xy - math.copysign(min(misses * MISS_INSET_M, abs(along)), along) * direction
         grasp = np.array([xy[0], xy[1], height + grasp_height_m])
         axis_point = np.array([fold.start[0], fold.start[1], grasp[2]])
         peak = min(peak_height_m, PEAK_SHARE * abs(offset))

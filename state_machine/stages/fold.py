@@ -156,8 +156,10 @@ class FoldStage:
             t0 = time.perf_counter()
             options = self._plan(state, view, perception)
             timer.perception_s += time.perf_counter() - t0
-            fold, pending, motion = self._choose(ctx, options, view, timer,
-                                                 state.get("blocked", []))
+            missed = state.get("missed", {})
+            fold, pending, motion = self._choose(
+                ctx, options, view, timer, state.get("blocked", []),
+                int(missed.get("times", 0)) if missed.get("fold") == done + 1 else 0)
             self._store_view(ctx, state, view, fold, f"fold {done + 1}: {fold.name}")
             ctx.progress(done / fold_count(category), f"fold {done + 1}: {fold.name}")
             # Before the arms move: the next view settles it. ``grasped`` turns true once
@@ -271,13 +273,14 @@ class FoldStage:
         return out
 
     def _choose(self, ctx: StageContext, options: Sequence[tuple[Fold, dict[str, Any]]],
-                view: _View, timer: Timer, blocked: Sequence[dict[str, Any]] = ()
-                ) -> tuple[Fold, dict[str, Any], Motion]:
+                view: _View, timer: Timer, blocked: Sequence[dict[str, Any]] = (),
+                misses: int = 0) -> tuple[Fold, dict[str, Any], Motion]:
         """The first fold option, arm assignment and tool orientation per arm whose whole
         motion plans (approach, descent, g-fold, retreat), before anything moves (§3.9:
         several approach directions per grasp point); the last planning error if none.
         ``blocked``: the ways (``pending["way"]``: fold, option, one hand, arms swapped)
-        whose later arm found no way to its grasp beside the first, skipped."""
+        whose later arm found no way to its grasp beside the first, skipped. ``misses``: how
+        often a gripper closed on nothing at this fold (``fold_motion.MISS_INSET_M``)."""
         frame = view.frame
         t0 = time.perf_counter()
         error: FoldcellError | None = None
@@ -302,7 +305,7 @@ class FoldStage:
                     if way in skipped:
                         continue
                     parts = arm_folds(fold, surface, thickness_m=LAYER_LIFT_M, swap=swap,
-                                      merge=merge, turning=turning)
+                                      merge=merge, turning=turning, misses=misses)
                     try:
                         motion = plan_parts(ctx, parts)
                     except (PlanningFailed, IkFailed) as exc:
@@ -391,6 +394,12 @@ class FoldStage:
                 move(ctx, {part.arm: steps["down"]}, timer, "descent")
         for part in motion.parts:
             if not ctx.cell.arm(part.arm).close_gripper().holding:
+                # The next attempt grasps further into the cloth (committed with the stage's
+                # state when the attempt ends).
+                fold_no = int(state["pending"]["fold"])
+                missed = state.get("missed", {})
+                state["missed"] = {"fold": fold_no, "times": 1 + (
+                    int(missed.get("times", 0)) if missed.get("fold") == fold_no else 0)}
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
                                   f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
         # Committed per fold: an attempt that made fold 1 and then misses fold 2's grasp has

@@ -15,6 +15,7 @@ from domain.planning.fold_motion import (
     GRASP_HEIGHT_M,
     GRASP_INSET_M,
     LAYER_DROP_M,
+    MISS_INSET_M,
     OPEN_EDGE_INSET_M,
     ORIENTATIONS,
     PEAK_SHARE,
@@ -148,6 +149,21 @@ def _tool_y(q: tuple[float, float, float, float]) -> np.ndarray:
 
 def _angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
     return 2.0 * math.acos(min(1.0, abs(sum(x * y for x, y in zip(a, b, strict=True)))))
+
+
+def test_after_a_miss_a_corner_is_grasped_further_in_off_both_its_edges() -> None:
+    # FOLD holds the corners (0.3, -0.2) and (0.3, 0.2) of a towel whose axis runs along
+    # x = 0 from y = -0.2 to 0.2: inset towards the axis, a corner is still on the edge
+    # y = ±0.2. After a miss, each goes MISS_INSET_M further towards the axis and as far
+    # along it towards the middle.
+    first = {tuple(np.round(p.grasp[:2], 6)) for p in arm_folds(FOLD, [0.0, 0.0])}
+    assert first == {(0.3 - GRASP_INSET_M, -0.2), (0.3 - GRASP_INSET_M, 0.2)}
+    again = {tuple(np.round(p.grasp[:2], 6)) for p in arm_folds(FOLD, [0.0, 0.0], misses=1)}
+    x = round(0.3 - GRASP_INSET_M - MISS_INSET_M, 6)
+    assert again == {(x, round(-0.2 + MISS_INSET_M, 6)), (x, round(0.2 - MISS_INSET_M, 6))}
+    # Never past the axis, nor past the axis's middle.
+    deep = arm_folds(FOLD, [0.0, 0.0], misses=50)
+    assert all(p.grasp[0] > 0.0 and p.grasp[1] == pytest.approx(0.0) for p in deep)
 
 
 def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:

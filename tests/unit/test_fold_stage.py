@@ -21,6 +21,7 @@ from domain.outcomes import OutcomeKind, StageOutcome
 from domain.perception.spread_pose import SpreadPerception
 from domain.planning.fold_motion import (
     CREASE_ALLOWANCE_M,
+    MISS_INSET_M,
     ORIENTATIONS,
     TILTS_RAD,
     TURNS_RAD,
@@ -187,6 +188,37 @@ def test_a_missed_grasp_after_a_fold_leaves_no_fold_pending(perception) -> None:
     outcome = run.attempt(max_attempts=1)
     assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
     assert run.world.folds_made == 2
+
+
+def test_after_a_grasp_closed_on_nothing_the_next_attempt_grasps_further_in(
+        perception, monkeypatch: pytest.MonkeyPatch) -> None:
+    planned: list[tuple[int, list[np.ndarray]]] = []
+    arm_folds = fold_stage.arm_folds
+
+    def recording(*args: Any, **kwargs: Any) -> Any:
+        parts = arm_folds(*args, **kwargs)
+        planned.append((kwargs.get("misses", 0), [p.grasp[:2] for p in parts]))
+        return parts
+
+    monkeypatch.setattr(fold_stage, "arm_folds", recording)
+    run = Run(perception, arm=SlippingArm)
+    assert run.attempt(max_attempts=1).code == "grasp_failed"
+    assert run.saved["missed"] == {"fold": 2, "times": 1}
+    missed_at = planned[-1][1]
+    for arm in run.arms.values():
+        assert isinstance(arm, SlippingArm)
+        arm.slips = False
+    planned.clear()
+    outcome = run.attempt(max_attempts=1)
+    assert outcome.kind is OutcomeKind.SUCCESS, outcome.message
+    misses, grasps = planned[0]
+    assert misses == 1
+    # Each grasp went MISS_INSET_M towards the axis and as far along it: the corners of
+    # this towel's strip, laid square to the world's axes.
+    moved = sorted(float(np.linalg.norm(g - m)) for g, m in zip(
+        sorted(grasps, key=lambda g: g[1]), sorted(missed_at, key=lambda g: g[1]),
+        strict=True))
+    assert moved == pytest.approx([math.sqrt(2) * MISS_INSET_M] * 2, abs=0.005)
 
 
 @pytest.mark.parametrize(("slide_m", "passes"), [(0.04, True), (0.15, False)])
