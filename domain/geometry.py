@@ -9,6 +9,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from domain.errors import InvalidInput
 
 Vector3 = tuple[float, float, float]
@@ -60,18 +62,17 @@ def yawed(q: Quaternion, yaw: float) -> Quaternion:
     return (cz * x - sz * y, cz * y + sz * x, cz * z + sz * w, cz * w - sz * z)
 
 
-def slerp(a: Quaternion, b: Quaternion, t: float) -> Quaternion:
+def slerp(a: Sequence[float], b: Sequence[float], t: float) -> Quaternion:
     """The orientation a share ``t`` in [0, 1] of the way from ``a`` to ``b``, turning about
     one axis at a constant rate (spherical linear interpolation; the shorter way round)."""
-    dot = sum(x * y for x, y in zip(a, b, strict=True))
-    sign = -1.0 if dot < 0.0 else 1.0
-    dot *= sign
+    qa, qb = np.asarray(a, float), np.asarray(b, float)
+    dot = float(np.dot(qa, qb))
+    if dot < 0:
+        qb, dot = -qb, -dot
     if dot > 0.9995:  # nearly one orientation: the straight blend, renormalised, is as good
-        wa, wb = 1.0 - t, t * sign
+        q = qa + t * (qb - qa)
     else:
-        theta = math.acos(dot)
-        wa = math.sin((1.0 - t) * theta) / math.sin(theta)
-        wb = sign * math.sin(t * theta) / math.sin(theta)
-    q = [wa * x + wb * y for x, y in zip(a, b, strict=True)]
-    norm = math.sqrt(sum(v * v for v in q))
-    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        theta = np.arccos(dot)
+        q = (np.sin((1 - t) * theta) * qa + np.sin(t * theta) * qb) / np.sin(theta)
+    q = q / np.linalg.norm(q)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))

@@ -18,7 +18,7 @@ import pybullet as p
 from adapters.sim.arm import JOINT_NAMES
 from adapters.sim.world import PANDA_ARM_JOINTS, PANDA_HOME, PANDA_TCP_LINK, SimWorld
 from domain.errors import IkFailed, PlanningFailed
-from domain.geometry import Pose
+from domain.geometry import Pose, slerp
 from domain.motion import Trajectory
 from domain.ports import Planner
 
@@ -338,22 +338,8 @@ def _densify(poses: Sequence[Pose], step_m: float) -> list[Pose]:
             t = k / n
             pos = tuple(float(v) for v in np.add(a.position, t * np.subtract(b.position,
                                                                              a.position)))
-            out.append(Pose(pos, _slerp(a.orientation, b.orientation, t)))  # type: ignore[arg-type]
+            out.append(Pose(pos, slerp(a.orientation, b.orientation, t)))  # type: ignore[arg-type]
     return out
-
-
-def _slerp(qa: Sequence[float], qb: Sequence[float], t: float) -> tuple[float, float, float, float]:
-    a, b = np.asarray(qa, float), np.asarray(qb, float)
-    dot = float(np.dot(a, b))
-    if dot < 0:
-        b, dot = -b, -dot
-    if dot > 0.9995:
-        q = a + t * (b - a)
-    else:
-        theta = np.arccos(dot)
-        q = (np.sin((1 - t) * theta) * a + np.sin(t * theta) * b) / np.sin(theta)
-    q = q / np.linalg.norm(q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 def _angle_between(qa: Sequence[float], qb: Sequence[float]) -> float:

@@ -156,10 +156,9 @@ class FoldStage:
             t0 = time.perf_counter()
             options = self._plan(state, view, perception)
             timer.perception_s += time.perf_counter() - t0
-            missed = state.get("missed", {})
-            fold, pending, motion = self._choose(
-                ctx, options, view, timer, state.get("blocked", []),
-                int(missed.get("times", 0)) if missed.get("fold") == done + 1 else 0)
+            fold, pending, motion = self._choose(ctx, options, view, timer,
+                                                 state.get("blocked", []),
+                                                 _misses(state, done + 1))
             self._store_view(ctx, state, view, fold, f"fold {done + 1}: {fold.name}")
             ctx.progress(done / fold_count(category), f"fold {done + 1}: {fold.name}")
             # Before the arms move: the next view settles it. ``grasped`` turns true once
@@ -397,9 +396,7 @@ class FoldStage:
                 # The next attempt grasps further into the cloth (committed with the stage's
                 # state when the attempt ends).
                 fold_no = int(state["pending"]["fold"])
-                missed = state.get("missed", {})
-                state["missed"] = {"fold": fold_no, "times": 1 + (
-                    int(missed.get("times", 0)) if missed.get("fold") == fold_no else 0)}
+                state["missed"] = {"fold": fold_no, "times": _misses(state, fold_no) + 1}
                 raise GraspFailed(f"the {part.arm} gripper closed on nothing at "
                                   f"({part.grasp[0]:.3f}, {part.grasp[1]:.3f}) m")
         # Committed per fold: an attempt that made fold 1 and then misses fold 2's grasp has
@@ -444,6 +441,13 @@ class FoldStage:
         if "last_offset_m" in state:
             out["vertex_offset_m"] = float(state["last_offset_m"])
         return out
+
+
+def _misses(state: Mapping[str, Any], fold: int) -> int:
+    """How often a gripper has closed on nothing at fold number ``fold`` (committed as
+    ``missed``; a miss at an earlier fold does not count)."""
+    missed = state.get("missed", {})
+    return int(missed.get("times", 0)) if missed.get("fold") == fold else 0
 
 
 def relabelled(fit: ModelFit, seen: Mapping[str, Sequence[float]]) -> ModelFit:
