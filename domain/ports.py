@@ -88,12 +88,14 @@ class Planner(Protocol):
         ...
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         """IK along a Cartesian path (g-folds, approach, retreat); raises ``IkFailed``.
 
         The path starts at the arm's present joints, or at ``start`` (joint radians, e.g.
         the end of a trajectory planned before it), so a sequence can be planned whole
-        before anything moves."""
+        before anything moves. ``free``: the gripper carries nothing along it (a descent to
+        a grasp, a rise after letting go), and the planner may time it at its free speed
+        rather than its speed for carrying cloth."""
         ...
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:

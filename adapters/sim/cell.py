@@ -114,7 +114,9 @@ class SimCell:
         self.world = SimWorld(config)
         self.planner = SimPlanner(self.world, seed=config.seed,
                                   joint_speed_rad_s=config.joint_speed_rad_s,
-                                  cartesian_speed_m_s=config.cartesian_speed_m_s)
+                                  carrying_joint_speed_rad_s=config.carrying_joint_speed_rad_s,
+                                  cartesian_speed_m_s=config.cartesian_speed_m_s,
+                                  free_cartesian_speed_m_s=config.free_cartesian_speed_m_s)
         self.arms: dict[str, SimArm] = {}
         self.cameras: dict[str, SimCamera] = {}
         view = np.array([XTION_WIDTH / XTION_640.fx, XTION_HEIGHT / XTION_640.fy]) * (

@@ -48,8 +48,20 @@ class SimConfig:
     # after a fault in its first fold, tests/e2e/test_zenoh_cell.py, once failed at 0.12:
     # the fold stage spent its attempts checking folds no gripper had held, fixed in
     # state_machine/stages/fold.py; the slower motion only moved the fault's moment.)
-    joint_speed_rad_s: float = 1.2
+    # Free motions at 2.0 rad/s (2026-12-25): the arms pass through the cloth, so only the
+    # lag matters (0.075 rad behind the path, 0.083 at 2.2: 37.5 ms at any speed, the
+    # position controller's), and it is made up before an arm is judged to have arrived
+    # (SimArm's settle). A T-shirt's job spent 19 s of its 45 simulated seconds going to its
+    # grasps and back to rest at 1.2.
+    joint_speed_rad_s: float = 2.0
     cartesian_speed_m_s: float = 0.12
+    # A carry's joints stay at 1.2 rad/s, as they were measured for fold quality above (a
+    # wrist turning along the carry, or an arm near its reach, is bound by its joints).
+    carrying_joint_speed_rad_s: float = 1.2
+    # A Cartesian path that carries nothing (a descent to a grasp, the rise after letting
+    # go: ``Planner.cartesian(free=True)``) need not crawl: the simulated arms pass through
+    # cloth, and a real gripper's descent ends 1 cm above the table.
+    free_cartesian_speed_m_s: float = 0.3
     gripper_grasp_radius_m: float = 0.015
     gripper_reach_m: float = 0.03
     # A garment let go of flat on the table keeps that shape as its rest shape: real fabric

@@ -56,21 +56,32 @@ _TABLE_CHECKED_LINKS = tuple(range(2, 8))
 
 
 class SimPlanner(Planner):
-    """Plans for the arms of ``world``; call :meth:`connect` before use, :meth:`close` after."""
+    """Plans for the arms of ``world``; call :meth:`connect` before use, :meth:`close` after.
+
+    Speeds: ``joint_speed_rad_s`` times free joint paths (:meth:`plan`) and bounds free
+    Cartesian ones, which move the tool at ``free_cartesian_speed_m_s``; a carry moves it at
+    ``cartesian_speed_m_s`` with its joints bound by ``carrying_joint_speed_rad_s`` (each
+    ``None``: the same as its free or carrying twin)."""
 
     def __init__(
         self,
         world: SimWorld,
         *,
         cartesian_speed_m_s: float = 0.15,
+        free_cartesian_speed_m_s: float | None = None,
         joint_speed_rad_s: float = 0.8,
+        carrying_joint_speed_rad_s: float | None = None,
         plan_time_s: float = 2.0,
         seed: int = 0,
     ) -> None:
         self.world = world
         self.shadow = SimWorld(world.config)
         self.cartesian_speed = cartesian_speed_m_s
+        self.free_cartesian_speed = (cartesian_speed_m_s if free_cartesian_speed_m_s is None
+                                     else free_cartesian_speed_m_s)
         self.joint_speed = joint_speed_rad_s
+        self.carrying_joint_speed = (joint_speed_rad_s if carrying_joint_speed_rad_s is None
+                                     else carrying_joint_speed_rad_s)
         self.plan_time_s = plan_time_s
         self._rng = np.random.default_rng(seed)
         self._seed = seed
@@ -91,9 +102,10 @@ class SimPlanner(Planner):
     # -- the port ---------------------------------------------------------------------------
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         """Joint path through ``waypoints``, densified to 1 cm, from the arm's joints or
-        ``start``; raises ``IkFailed``."""
+        ``start``, timed at the carrying speed or, ``free``, at the free one; raises
+        ``IkFailed``."""
         if not waypoints:
             raise IkFailed("a Cartesian path needs at least one waypoint")
         self._sync()
@@ -114,8 +126,10 @@ class SimPlanner(Planner):
         positions = np.array(path)
         lengths = [np.linalg.norm(np.subtract(b.position, a.position))
                    for a, b in itertools.pairwise(poses)]
-        dts = [max(float(d) / self.cartesian_speed,
-                   self._joint_time(positions[i], positions[i + 1]))
+        speed = self.free_cartesian_speed if free else self.cartesian_speed
+        joint_speed = self.joint_speed if free else self.carrying_joint_speed
+        dts = [max(float(d) / speed,
+                   self._joint_time(positions[i], positions[i + 1], joint_speed))
                for i, d in enumerate(lengths)]
         return self._trajectory(arm, positions, dts)
 
@@ -182,8 +196,8 @@ class SimPlanner(Planner):
         times = np.concatenate([[0.0], np.cumsum(np.maximum(dts, 1e-3))])
         return Trajectory(arm, JOINT_NAMES, positions, times)
 
-    def _joint_time(self, a: np.ndarray, b: np.ndarray) -> float:
-        return float(np.max(np.abs(b - a)) / self.joint_speed)
+    def _joint_time(self, a: np.ndarray, b: np.ndarray, speed: float | None = None) -> float:
+        return float(np.max(np.abs(b - a)) / (self.joint_speed if speed is None else speed))
 
     def _sync(self) -> None:
         """Copy both live arms' joints into the shadow world."""

@@ -372,7 +372,8 @@ def _plan(planner: Planner, body: Body) -> Body:
 
 def _cartesian(planner: Planner, body: Body) -> Body:
     return codec.trajectory_to(
-        planner.cartesian(codec.field(body, "arm", str), _waypoints(body), _start(body)))
+        planner.cartesian(codec.field(body, "arm", str), _waypoints(body), _start(body),
+                          free=_free(body)))
 
 
 def _check(planner: Planner, body: Body) -> Body:
@@ -412,6 +413,13 @@ def _start(body: Body) -> list[float] | None:
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
         raise PayloadError("start must be joint radians")
     return [float(v) for v in values]
+
+
+def _free(body: Body) -> bool:
+    """``free`` is optional: a client from before it was added times every path as a carry."""
+    if body.get("free") is None:
+        return False
+    return bool(codec.field(body, "free", bool))
 
 
 def _scenario(body: Body) -> Scenario:

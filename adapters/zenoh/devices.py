@@ -148,10 +148,11 @@ class ZenohPlanner(Planner):
         return _decoded("planner", "planner", codec.trajectory_from, body)
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         body = self.link.call("planner", "planner", self.link.keys.planner("cartesian"), {
             "arm": arm, "waypoints": [codec.pose_to(p) for p in waypoints],
-            "start": None if start is None else [float(v) for v in start]}, PLAN_S)
+            "start": None if start is None else [float(v) for v in start],
+            "free": free}, PLAN_S)
         return _decoded("planner", "planner", codec.trajectory_from, body)
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:

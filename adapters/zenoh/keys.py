@@ -11,7 +11,7 @@ Everything of one cell lies under ``<prefix>/<cell>/`` (``prefix`` from ``[zenoh
     arm/<name>/state/get               queryable: {} -> arm state
     arms/execute_together              queryable: {trajectories} -> {executions}
     planner/plan                       queryable: {arm, goal} -> trajectory
-    planner/cartesian                  queryable: {arm, waypoints, start?} -> trajectory
+    planner/cartesian                  queryable: {arm, waypoints, start?, free?} -> trajectory
     planner/check_together             queryable: {trajectories} -> {}
     workspace/prepare, workspace/reset queryables (the simulated cell only)
     truth/<what>                       queryables for evaluation (the simulated cell only)

@@ -105,7 +105,8 @@ def record_rest(ctx: StageContext, state: dict[str, Any]) -> None:
 def part_plans(ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajectory]]:
     """One arm's approach, descent, carry (``fold``) and retreat, planned end to end at each
     of its tool orientations for which all four plan, in turn; raises the last planning error
-    when none does."""
+    when none does. Only the carry holds cloth: the descent and the retreat are free paths
+    (``Planner.cartesian(free=True)``)."""
     planner = ctx.cell.require_planner()
     error: FoldcellError | None = None
     found = False
@@ -118,7 +119,8 @@ def part_plans(ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajector
                 try:
                     approach = planner.plan(part.arm, part.pose(part.above, k))
                     reached[at_grasp] = (approach, planner.cartesian(
-                        part.arm, [part.pose(part.grasp, k)], start=approach.positions[-1]))
+                        part.arm, [part.pose(part.grasp, k)], start=approach.positions[-1],
+                        free=True))
                 except (PlanningFailed, IkFailed) as exc:
                     reached[at_grasp] = exc
             got = reached[at_grasp]
@@ -127,7 +129,7 @@ def part_plans(ctx: StageContext, part: ArmFold) -> Iterator[dict[str, Trajector
             approach, down = got
             fold = planner.cartesian(part.arm, part.fold_poses(k), start=down.positions[-1])
             retreat = planner.cartesian(part.arm, [part.retreat_pose(k)],
-                                        start=fold.positions[-1])
+                                        start=fold.positions[-1], free=True)
         except (PlanningFailed, IkFailed) as exc:
             error = exc
             continue
@@ -287,7 +289,7 @@ def make_safe(ctx: StageContext, state: dict[str, Any], timer: Timer) -> None:
                       tcp.orientation)
             # Straight up is not the only way back: plan to rest anyway.
             with contextlib.suppress(IkFailed, PlanningFailed):
-                move(ctx, {name: planner.cartesian(name, [up])}, timer, "rise",
+                move(ctx, {name: planner.cartesian(name, [up], free=True)}, timer, "rise",
                      separating=True)
     if "rest" not in state:
         return

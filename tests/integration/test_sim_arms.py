@@ -15,7 +15,7 @@ from adapters.sim.config import SimConfig
 from adapters.sim.planner import START_PENETRATION_M, SimPlanner
 from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS, SimWorld
 from domain.errors import IkFailed, PlanningFailed
-from domain.geometry import Pose
+from domain.geometry import Pose, yawed
 from domain.motion import Execution, Trajectory
 
 DOWN = GRIPPER_DOWN
@@ -207,3 +207,28 @@ def test_an_arm_deep_in_the_other_does_not_plan(cell):
     assert _left_hand_into_right(world, planner, -0.24) > 2 * START_PENETRATION_M
     with pytest.raises(PlanningFailed, match="starts in collision"):
         planner.plan("left", Pose((-0.35, 0.1, 0.25), DOWN))
+
+
+def test_a_free_path_is_timed_at_the_free_speed_and_a_carry_at_the_carrying_one():
+    world = SimWorld(SimConfig()).connect()
+    planner = SimPlanner(world, cartesian_speed_m_s=0.1, free_cartesian_speed_m_s=0.3,
+                         joint_speed_rad_s=2.0, carrying_joint_speed_rad_s=1.0).connect()
+    try:
+        arm = SimArm(world, "left")
+        arm.execute(planner.plan("left", Pose((-0.2, 0.0, 0.25), DOWN)))
+        down = [Pose((-0.2, 0.0, 0.10), DOWN)]  # 15 cm straight down
+        carry = planner.cartesian("left", down)
+        free = planner.cartesian("left", down, free=True)
+        assert carry.duration_s == pytest.approx(0.15 / 0.1, rel=0.05)
+        assert free.duration_s == pytest.approx(0.15 / 0.3, rel=0.05)
+        np.testing.assert_allclose(free.positions, carry.positions)
+        assert arm.execute(free).completed
+        # A wrist turning in place moves no tool point: its time is its joints'.
+        here = arm.state().tcp
+        turned = [Pose(here.position, yawed(here.orientation, 0.05 * k)) for k in range(1, 11)]
+        turn = planner.cartesian("left", turned)
+        turn_free = planner.cartesian("left", turned, free=True)
+        assert turn.duration_s == pytest.approx(2.0 * turn_free.duration_s, rel=0.05)
+    finally:
+        planner.close()
+        world.close()

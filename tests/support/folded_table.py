@@ -118,7 +118,7 @@ class FoldedTable(Planner, ArmGroup):
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         return self._trajectory(arm, waypoints)
 
     def check_together(self, trajectories: Mapping[str, Trajectory]) -> None:

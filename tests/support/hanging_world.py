@@ -144,7 +144,7 @@ class HangingWorld(Camera, Planner):
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         if self.ik_fails_from is not None and len(self.cartesian_paths) + 1 >= self.ik_fails_from:
             raise IkFailed(f"no IK solution for {arm} (scripted)")
         self.cartesian_paths.append((arm, list(waypoints)))

@@ -142,7 +142,7 @@ class TableWorld(Camera, Planner, ArmGroup):
         return self._trajectory(arm, [goal])
 
     def cartesian(self, arm: str, waypoints: Sequence[Pose],
-                  start: Sequence[float] | None = None) -> Trajectory:
+                  start: Sequence[float] | None = None, *, free: bool = False) -> Trajectory:
         self.cartesian_calls += 1
         if self.cartesian_calls in self.ik_fails_at:
             raise IkFailed(f"no IK solution for {arm} (scripted)")
