@@ -23,6 +23,7 @@ Ground truth is read only here, to score. The script prints a table and exits 1 
 failed.
 
     .venv/bin/python scripts/crash_soak_spread.py --trials 20 --seed 1
+    .venv/bin/python scripts/crash_soak_spread.py --trials 20 --seed 1 --only 4,7  # again
 """
 
 from __future__ import annotations
@@ -232,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--area-tolerance", type=float, default=0.3,
                         help="how far the final silhouette's area may fall below the "
                              "ideal one's, as a share of it (0.3)")
+    parser.add_argument("--only", default="",
+                        help="comma-separated trial numbers to run, of the same draw of kill "
+                             "points (all)")
     args = parser.parse_args(argv)
     categories = [GarmentCategory(c.strip()) for c in args.categories.split(",") if c.strip()]
     if args.trials < 1 or args.fold_s <= 0 or not categories:
@@ -240,6 +244,14 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(args.seed)
     trials = [Trial(i, categories[(i - 1) % len(categories)].value, args.job_seed + i - 1,
                     rng.uniform(0.0, args.fold_s)) for i in range(1, args.trials + 1)]
+    if args.only:
+        try:
+            only = {int(v) for v in args.only.split(",") if v.strip()}
+        except ValueError:
+            parser.error("--only takes trial numbers, e.g. 4,7")
+        if not only <= {t.index for t in trials}:
+            parser.error(f"--only names trials outside 1..{args.trials}")
+        trials = [t for t in trials if t.index in only]
     truth = sim_cell(Settings()).connect()
     try:
         for trial in trials:
