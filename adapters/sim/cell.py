@@ -235,6 +235,9 @@ class SimCell:
             now = garment.vertices(self.world)
             if not np.isfinite(now).all() or np.abs(now).max() > UNSTABLE_M:
                 raise InvalidInput(f"the restored {garment.category.value} became unstable")
+        # No gripper holds it now (anchors are not kept): it keeps its set, as a real
+        # garment does across the cell's restart.
+        self.workspace.keep_sets()
         _log.info("the simulated scene was restored from %s (%s, seed %s)",
                   self.scene_file.path if self.scene_file else "a snapshot",
                   snapshot.scenario or "no garment", snapshot.seed)

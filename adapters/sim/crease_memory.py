@@ -21,7 +21,9 @@ permanent (real fabric recovers part of it), and it comes from the springs, not 
 friction, so a layer pulled off another (unfolding) resists being opened by its crease's
 springs rather than by friction. A garment that is not lying flat when let go (dropped
 from the air, hanging, crumpled) keeps its rest shape. A restart that restores the scene
-from its file (``adapters.sim.scene_file``) restores the shape, not the set.
+from its file (``adapters.sim.scene_file``) restores the shape, and the set is taken from
+it again (``SimWorkspace.keep_sets``): the garment's set is the shape it lies in, where a
+lifted one fell back, the shape it fell in.
 """
 
 from __future__ import annotations

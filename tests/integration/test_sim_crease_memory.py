@@ -15,7 +15,7 @@ from adapters.sim.config import SimConfig
 from adapters.sim.crease_memory import layer_ties, lies_flat, set_creases
 from adapters.sim.garment import SimGarment
 from adapters.sim.workspace import _teleport_tool
-from domain.jobs import Scenario
+from tests.support.creased_towel import drift_without_gravity, folded_in_half, spread_towel
 
 
 @pytest.fixture
@@ -24,46 +24,19 @@ def sim() -> Iterator[SimCell]:
         yield cell
 
 
-def _towel(cell: SimCell) -> SimGarment:
-    cell.workspace.prepare(Scenario.SPREAD, ["towel"], 8)
-    return cell.workspace.garments[0]
-
-
-def _folded_in_half(cell: SimCell) -> SimGarment:
-    """A towel whose right half the set-up hinge turned over, let go without pins: its
-    crease is a bent spring."""
-    garment = _towel(cell)
-    verts = garment.vertices(cell.world)
-    centre = np.append(verts[:, :2].mean(axis=0), 0.005)
-    moving = np.flatnonzero(verts[:, 0] > centre[0])
-    hinge = folding._hinge_dir(verts[moving, :2], centre, np.array([0.0, 1.0, 0.0]))
-    folding.hinge_fold(cell.world, garment, moving, centre, hinge, lift_m=0.004,
-                       free_band_m=0.03).release()
-    return garment
-
-
-def _drift_without_gravity(cell: SimCell, garment: SimGarment) -> float:
-    """How far (m) the cloth's vertices move in a second with gravity off: only its own
-    springs move it."""
-    before = garment.vertices(cell.world)
-    p.setGravity(0, 0, 0, physicsClientId=cell.world.cid)
-    cell.world.step(240)
-    return float(np.max(np.linalg.norm(garment.vertices(cell.world) - before, axis=1)))
-
-
 def test_a_set_crease_no_longer_springs_open():
     with SimCell(SimConfig(seed=7)) as cell:
-        garment = _folded_in_half(cell)
+        garment = folded_in_half(cell)
         cell.world.step(48)
-        assert _drift_without_gravity(cell, garment) > 0.05  # the bent crease opens
+        assert drift_without_gravity(cell, garment) > 0.05  # the bent crease opens
     with SimCell(SimConfig(seed=7)) as cell:
-        garment = _folded_in_half(cell)
+        garment = folded_in_half(cell)
         laid = garment.vertices(cell.world)
         assert set_creases(cell.world, garment)
         # The same cloth, vertex for vertex, where it lay: only its rest shape changed.
         assert np.max(np.linalg.norm(garment.vertices(cell.world) - laid, axis=1)) < 0.05
         assert cell.world.cloths == [garment.body]
-        assert _drift_without_gravity(cell, garment) < 0.002
+        assert drift_without_gravity(cell, garment) < 0.002
 
 
 def _grasp(cell: SimCell, arm: str, garment: SimGarment, near_xy: tuple[float, float]) -> None:
@@ -74,7 +47,7 @@ def _grasp(cell: SimCell, arm: str, garment: SimGarment, near_xy: tuple[float, f
 
 
 def test_the_last_gripper_to_let_go_of_a_garment_sets_its_creases(sim):
-    garment = _folded_in_half(sim)
+    garment = folded_in_half(sim)
     let_go: list[int] = []
     sim.world.let_go_hooks.append(let_go.append)
     _grasp(sim, "left", garment, (-0.3, 0.1))
@@ -84,22 +57,22 @@ def test_the_last_gripper_to_let_go_of_a_garment_sets_its_creases(sim):
     sim.arms["right"].open_gripper()
     assert len(let_go) == 1
     assert sim.world.cloths == [garment.body]
-    assert _drift_without_gravity(sim, garment) < 0.002
+    assert drift_without_gravity(sim, garment) < 0.002
 
 
 def test_without_crease_memory_a_garment_keeps_its_cloth():
     with SimCell(SimConfig(seed=7, crease_memory=False)) as cell:
-        garment = _folded_in_half(cell)
+        garment = folded_in_half(cell)
         _grasp(cell, "left", garment, (-0.15, 0.1))
         cell.arms["left"].open_gripper()
         cell.world.step(48)
-        assert _drift_without_gravity(cell, garment) > 0.05
+        assert drift_without_gravity(cell, garment) > 0.05
 
 
 def test_each_vertex_of_a_folded_layer_is_tied_to_the_layer_under_it():
     with SimCell(SimConfig(seed=7)) as cell:
-        assert len(layer_ties(*_shape(_towel(cell), cell))) == 0  # one layer: nothing to tie
-        garment = _folded_in_half(cell)
+        assert len(layer_ties(*_shape(spread_towel(cell), cell))) == 0  # one layer: nothing to tie
+        garment = folded_in_half(cell)
         ties = layer_ties(*_shape(garment, cell))
     laid = garment.mesh.vertices
     folded_over = np.flatnonzero(laid[:, 0] > laid[:, 0].mean())
@@ -116,7 +89,7 @@ def _top_layer_lifted_with_the_bottom_one(ties: bool) -> float:
     """A towel folded in half and set, the bottom layer's free edge lifted 10 cm by one
     vertex: how high (m) the top layer above it rises with it."""
     with SimCell(SimConfig(seed=7)) as cell:
-        garment = _folded_in_half(cell)
+        garment = folded_in_half(cell)
         assert set_creases(cell.world, garment, ties=ties)
         laid, now = garment.mesh.vertices, garment.vertices(cell.world)
         top = laid[:, 0] > laid[:, 0].mean()

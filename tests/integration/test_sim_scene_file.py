@@ -12,10 +12,12 @@ import pybullet as p
 from adapters.sim.arm import JOINT_NAMES
 from adapters.sim.cell import SimCell
 from adapters.sim.config import SimConfig
+from adapters.sim.crease_memory import set_creases
 from adapters.sim.world import GRIPPER_DOWN, PANDA_ARM_JOINTS
 from domain.geometry import Pose
 from domain.jobs import Scenario
 from domain.motion import Trajectory
+from tests.support.creased_towel import drift_without_gravity, folded_in_half
 
 MM = 0.001
 
@@ -85,3 +87,25 @@ def test_a_scene_file_from_another_configuration_is_ignored(tmp_path: Path) -> N
     scene.write_text("{not json")
     with SimCell(SimConfig(seed=3), scene_file=scene) as cell:
         assert cell.workspace.garments == []
+
+
+def test_a_folded_garment_put_back_keeps_its_set(tmp_path: Path) -> None:
+    scene = tmp_path / "scene.json"
+    first = SimCell(SimConfig(seed=7), scene_file=scene).connect()
+    try:
+        garment = folded_in_half(first)
+        assert set_creases(first.world, garment, ties=True)
+        first.save_scene()
+        folded = garment.vertices(first.world)
+    finally:
+        first.close()
+
+    second = SimCell(SimConfig(seed=7), scene_file=scene).connect()
+    try:
+        back = second.workspace.garments[0]
+        assert np.median(np.linalg.norm(back.vertices(second.world) - folded, axis=1)) < 5 * MM
+        # Put back with the springs of its flat layout, the crease would open (as it does
+        # before a set: tests/integration/test_sim_crease_memory.py).
+        assert drift_without_gravity(second, back) < 0.002
+    finally:
+        second.close()
