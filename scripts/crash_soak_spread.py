@@ -32,6 +32,7 @@ import argparse
 import contextlib
 import json
 import random
+import shutil
 import sys
 import tempfile
 import time
@@ -168,54 +169,65 @@ def events_so_far(server: ServeProcess, job_id: str) -> list[SseEvent]:
 
 def run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell) -> None:
     with tempfile.TemporaryDirectory(prefix=f"foldcell-soak-spread-{trial.index}-") as tmp:
-        svc = ServiceDir.create(Path(tmp), steps=1, step_s=0.0, test_stages=False)
         try:
-            job_id = kill_during_fold(svc, trial)
+            _run_trial(trial, args, truth, Path(tmp))
+        finally:
+            if args.keep is not None and not trial.passed:
+                kept = args.keep / f"trial-{trial.index}"
+                shutil.rmtree(kept, ignore_errors=True)
+                shutil.copytree(tmp, kept)
+                trial.problems.append(f"kept in {kept}")
+
+
+def _run_trial(trial: Trial, args: argparse.Namespace, truth: SimCell, tmp: Path) -> None:
+    svc = ServiceDir.create(tmp, steps=1, step_s=0.0, test_stages=False)
+    try:
+        job_id = kill_during_fold(svc, trial)
+    except (HarnessError, httpx.HTTPError) as exc:
+        trial.problems.append(f"before the kill: {exc}".splitlines()[0])
+        return
+    events: list[SseEvent] = []
+    job: dict[str, Any] = {}
+    try:
+        server = svc.start()
+    except HarnessError as exc:
+        trial.problems.append(f"the restart: {exc}".splitlines()[0][:300])
+        return
+    with server:
+        try:
+            job = server.wait_for_status(job_id, "done", args.finish_timeout)
+            events = server.all_events(job_id)
         except (HarnessError, httpx.HTTPError) as exc:
-            trial.problems.append(f"before the kill: {exc}".splitlines()[0])
-            return
-        events: list[SseEvent] = []
-        job: dict[str, Any] = {}
-        try:
-            server = svc.start()
-        except HarnessError as exc:
-            trial.problems.append(f"the restart: {exc}".splitlines()[0][:300])
-            return
-        with server:
-            try:
-                job = server.wait_for_status(job_id, "done", args.finish_timeout)
-                events = server.all_events(job_id)
-            except (HarnessError, httpx.HTTPError) as exc:
-                with contextlib.suppress(HarnessError, httpx.HTTPError):
-                    job = server.job(job_id)
-                failure = job.get("failure") or {}
-                trial.problems.append(f"{failure.get('code')}: {failure.get('message')}"
-                                      if failure else str(exc).splitlines()[0][:300])
-                events = events_so_far(server, job_id)
-        trial.status = str(job.get("status", "lost"))
-        fold = next((r for r in job.get("stages", []) if r["stage"] == "fold"), None)
-        if fold is not None:
-            trial.folds = int(fold.get("measurements", {}).get("folds", 0))
-            if trial.status == "done" and trial.folds != fold_count(trial.category):
-                trial.problems.append(f"{trial.folds} folds counted, the sequence has "
-                                      f"{fold_count(trial.category)}")
-        statuses = [ev.inner.get("status") for ev in events
-                    if ev.event == "stage" and ev.inner.get("stage") == "fold"]
-        trial.in_doubt = "in_doubt" in statuses
-        trial.rerun_in_doubt = trial.in_doubt and "done" in statuses[
-            statuses.index("in_doubt"):]
-        if trial.in_doubt and not trial.rerun_in_doubt:
-            trial.problems.append("the fold stage was in doubt and not re-run to done")
-        if trial.status != "done":
-            return
-        try:
-            check_scene(svc, trial, job_id, truth)
-        except (OSError, KeyError, ValueError) as exc:
-            trial.problems.append(f"could not score the final scene: {exc}")
-            return
-        if trial.area_ratio is not None and trial.area_ratio < 1.0 - args.area_tolerance:
-            trial.problems.append(f"a fold made twice? the silhouette is "
-                                  f"{trial.area_ratio:.2f} of the ideal one")
+            with contextlib.suppress(HarnessError, httpx.HTTPError):
+                job = server.job(job_id)
+            failure = job.get("failure") or {}
+            trial.problems.append(f"{failure.get('code')}: {failure.get('message')}"
+                                  if failure else str(exc).splitlines()[0][:300])
+            events = events_so_far(server, job_id)
+    trial.status = str(job.get("status", "lost"))
+    fold = next((r for r in job.get("stages", []) if r["stage"] == "fold"), None)
+    if fold is not None:
+        trial.folds = int(fold.get("measurements", {}).get("folds", 0))
+        if trial.status == "done" and trial.folds != fold_count(trial.category):
+            trial.problems.append(f"{trial.folds} folds counted, the sequence has "
+                                  f"{fold_count(trial.category)}")
+    statuses = [ev.inner.get("status") for ev in events
+                if ev.event == "stage" and ev.inner.get("stage") == "fold"]
+    trial.in_doubt = "in_doubt" in statuses
+    trial.rerun_in_doubt = trial.in_doubt and "done" in statuses[
+        statuses.index("in_doubt"):]
+    if trial.in_doubt and not trial.rerun_in_doubt:
+        trial.problems.append("the fold stage was in doubt and not re-run to done")
+    if trial.status != "done":
+        return
+    try:
+        check_scene(svc, trial, job_id, truth)
+    except (OSError, KeyError, ValueError) as exc:
+        trial.problems.append(f"could not score the final scene: {exc}")
+        return
+    if trial.area_ratio is not None and trial.area_ratio < 1.0 - args.area_tolerance:
+        trial.problems.append(f"a fold made twice? the silhouette is "
+                              f"{trial.area_ratio:.2f} of the ideal one")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--area-tolerance", type=float, default=0.3,
                         help="how far the final silhouette's area may fall below the "
                              "ideal one's, as a share of it (0.3)")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="copy the service folder of each failed trial (its store, "
+                             "scene file, artifacts and logs) to KEEP/trial-N")
     parser.add_argument("--only", default="",
                         help="comma-separated trial numbers to run, of the same draw of kill "
                              "points (all)")
