@@ -110,9 +110,8 @@ class SimWorkspace(Workspace):
         """Each garment lying flat takes the shape it lies in as its set, as at a let-go: a
         scene put back from its file (``SimCell.restore``) has its cloths' shapes, but a
         cloth loaded afresh has the springs of its flat layout, and a folded layer put back
-        so would spring open and slide off the layer under it at the next fold (the crash
-        soak, towel seed 5 killed in its first fold: its second fold, made three times,
-        left the silhouette as it was, the first fold opening as the second closed)."""
+        so springs open (a towel's crease, 10 cm in a second with gravity off) and slides
+        off the layer under it at the next fold."""
         if not self.world.config.crease_memory:
             return
         for garment in list(self.garments):
