@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from adapters.sim.arm import FINGER_OPEN_M, SimArm
+from adapters.sim.arm import FINGER_OPEN_M, MAX_SETTLE_STEPS, SimArm
 from adapters.sim.arm_group import SimArmGroup
 from adapters.sim.camera import (
     XTION_640,
@@ -79,6 +79,10 @@ WRIST_CAMERA_TILT_RAD = math.radians(25.0)
 along the tool, a quarter of its image was the fingers (they reach 37° off its axis, and its
 half-view is 29° by 23°); leaning, it looks past them, and straight down at the table when
 the tool leans as far the other way (:meth:`SimCell.look_down`)."""
+
+
+LOOK_TOLERANCE_RAD = 0.002
+"""How near its goal an arm sent to look down (:meth:`SimCell.look_down`) is let settle."""
 
 
 def _wrist_offset(tilt_rad: float) -> npt.NDArray[np.float64]:
@@ -279,6 +283,16 @@ class SimCell:
         if not done.completed:
             raise InvalidInput(f"the {arm} arm did not reach its look at {view.centre}: "
                                f"{done.message}")
+        # A motion counts as arrived within the tracking tolerance (0.05 rad); a camera's
+        # pose wants the arm at rest on its goal. At 2 rad/s an arm arrived 0.66° off the
+        # view it was sent to (1.2 rad/s had left less of the lag to make up).
+        goal = trajectory.positions[-1]
+        for _ in range(MAX_SETTLE_STEPS):
+            here = np.array([s[0] for s in p.getJointStates(body, PANDA_ARM_JOINTS,
+                                                            physicsClientId=cid)])
+            if np.max(np.abs(here - goal)) <= LOOK_TOLERANCE_RAD:
+                break
+            self.world.step()
         return f"{arm}-wrist"
 
     def wrist_views(self, arm: str, step_deg: float, limit_deg: float = 165.0
