@@ -128,6 +128,17 @@ class SimArm(Arm):
             message="" if final <= tol else f"final tracking error {final:.3f} rad",
             max_tracking_error_rad=worst, collisions=tuple(sorted(touched)))
 
+    def settle_on(self, goal: npt.ArrayLike, tolerance_rad: float) -> None:
+        """Step the world, the arm held at ``goal`` (its last commanded joints, radians),
+        until it lies within ``tolerance_rad`` of it, for at most ``MAX_SETTLE_STEPS``: a
+        motion counts as arrived within the looser tracking tolerance."""
+        cid, body = self.world.cid, self.body
+        target = np.asarray(goal, dtype=np.float64)
+        for _ in range(MAX_SETTLE_STEPS):
+            if np.max(np.abs(self._joints(cid, body) - target)) <= tolerance_rad:
+                return
+            self.world.step()
+
     def _stopped(self, started: float, worst: float, touched: set[str]) -> Execution:
         """Hold the arm where a stop found it; the stopped motion's execution."""
         self._hold(self.world.cid, self.body)

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from adapters.sim.arm import FINGER_OPEN_M, MAX_SETTLE_STEPS, SimArm
+from adapters.sim.arm import FINGER_OPEN_M, SimArm
 from adapters.sim.arm_group import SimArmGroup
 from adapters.sim.camera import (
     XTION_640,
@@ -286,13 +286,7 @@ class SimCell:
         # A motion counts as arrived within the tracking tolerance (0.05 rad); a camera's
         # pose wants the arm at rest on its goal. At 2 rad/s an arm arrived 0.66° off the
         # view it was sent to (1.2 rad/s had left less of the lag to make up).
-        goal = trajectory.positions[-1]
-        for _ in range(MAX_SETTLE_STEPS):
-            here = np.array([s[0] for s in p.getJointStates(body, PANDA_ARM_JOINTS,
-                                                            physicsClientId=cid)])
-            if np.max(np.abs(here - goal)) <= LOOK_TOLERANCE_RAD:
-                break
-            self.world.step()
+        self.arms[arm].settle_on(trajectory.positions[-1], LOOK_TOLERANCE_RAD)
         return f"{arm}-wrist"
 
     def wrist_views(self, arm: str, step_deg: float, limit_deg: float = 165.0

@@ -153,7 +153,7 @@ class SimPlanner(Planner):
         if not self._valid(arm, start, clearance_m=0.0, penetration_m=START_PENETRATION_M):
             raise PlanningFailed(f"the {arm} arm starts in collision")
         positions = self._rrt_connect(arm, start, goal_q)
-        dts = [self._joint_time(positions[i], positions[i + 1])
+        dts = [self._joint_time(positions[i], positions[i + 1], self.joint_speed)
                for i in range(len(positions) - 1)]
         return self._trajectory(arm, positions, dts)
 
@@ -196,8 +196,8 @@ class SimPlanner(Planner):
         times = np.concatenate([[0.0], np.cumsum(np.maximum(dts, 1e-3))])
         return Trajectory(arm, JOINT_NAMES, positions, times)
 
-    def _joint_time(self, a: np.ndarray, b: np.ndarray, speed: float | None = None) -> float:
-        return float(np.max(np.abs(b - a)) / (self.joint_speed if speed is None else speed))
+    def _joint_time(self, a: np.ndarray, b: np.ndarray, speed_rad_s: float) -> float:
+        return float(np.max(np.abs(b - a)) / speed_rad_s)
 
     def _sync(self) -> None:
         """Copy both live arms' joints into the shadow world."""
