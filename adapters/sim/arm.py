@@ -43,6 +43,14 @@ MAX_SETTLE_STEPS = 240
 tolerance is held there up to this many more steps (1 s) before the motion is judged: a
 controller under a hanging cloth's load arrives late, not wrong (a g-fold ended 0.052 and
 0.104 rad off at 0.25 m/s, and failed, though it would have settled)."""
+REST_TOLERANCE_RAD = 0.003
+"""A single arm's motion is held on its last point until it lies this near (or for
+``MAX_SETTLE_STEPS``), though it counts as arrived within the tracking tolerance: a path is
+timed at constant speed with no ramp down, so the controller still lags at its end, and
+after the 24 steps an arm sent at 2 rad/s stood 0.006 rad (8-11 mm at the tool) off its
+goal. About 6 steps more take it to 0.003 rad (under 4 mm)."""
+STILL_RAD = 1e-5
+"""An arm closing in on its last point by less than this in a step has come to rest."""
 TOUCH_DISTANCE_M = 0.001
 """A contact point counts as a touch at this separation or less (negative: penetration)."""
 PINCH_DEPTH_M = 0.03  # the fingertips reach this far below the tool centre
@@ -112,11 +120,16 @@ class SimArm(Arm):
                 touched |= self.contacts()
             tol = self.world.config.tracking_tolerance_rad
             last = trajectory.positions[-1]
+            before = np.inf
             for _ in range(MAX_SETTLE_STEPS):
                 if self._stop.is_set():
                     return self._stopped(started, worst, touched)
-                if np.max(np.abs(self._joints(cid, body) - last)) <= tol:
+                off = float(np.max(np.abs(self._joints(cid, body) - last)))
+                # Under a load (a hanging garment) the controller may rest short of the
+                # rest tolerance: once arrived and no longer closing in, it is done.
+                if off <= REST_TOLERANCE_RAD or (off <= tol and off > before - STILL_RAD):
                     break
+                before = off
                 self.world.step()
                 touched |= self.contacts()
         finally:

@@ -9,7 +9,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from adapters.sim.arm import JOINT_NAMES, SimArm
+from adapters.sim.arm import JOINT_NAMES, REST_TOLERANCE_RAD, SimArm
 from adapters.sim.arm_group import execute_together
 from adapters.sim.config import SimConfig
 from adapters.sim.planner import START_PENETRATION_M, SimPlanner
@@ -229,6 +229,26 @@ def test_a_free_path_is_timed_at_the_free_speed_and_a_carry_at_the_carrying_one(
         turn = planner.cartesian("left", turned)
         turn_free = planner.cartesian("left", turned, free=True)
         assert turn.duration_s == pytest.approx(2.0 * turn_free.duration_s, rel=0.05)
+    finally:
+        planner.close()
+        world.close()
+
+
+def test_a_fast_free_motion_ends_at_rest_on_its_goal():
+    # At the cell's free speed the controller still lags at a path's end: the arm is let
+    # come to rest within REST_TOLERANCE_RAD before the motion is reported done.
+    world = SimWorld(SimConfig()).connect()
+    speed = SimConfig().joint_speed_rad_s
+    planner = SimPlanner(world, joint_speed_rad_s=speed).connect()
+    try:
+        arm = SimArm(world, "right")
+        for goal in [Pose((0.3, -0.1, 0.15), DOWN), Pose((0.45, -0.3, 0.2), DOWN)]:
+            path = planner.plan("right", goal)
+            assert arm.execute(path).completed
+            off = np.max(np.abs(planner._live_joints("right") - path.positions[-1]))
+            assert off <= REST_TOLERANCE_RAD
+            reached = arm.state().tcp.position
+            assert np.linalg.norm(np.subtract(reached, goal.position)) < 0.004
     finally:
         planner.close()
         world.close()
