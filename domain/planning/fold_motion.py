@@ -55,21 +55,6 @@ the cloth per miss: towards the axis and, along it, towards its middle. A grasp 
 the axis alone is still on the outline at a corner: a large towel's strip, its end's edge
 pulled in by the first fold, was missed three times 1 mm inside it, the nearest cloth 3.4 cm
 from the fingers (crash soak, seed 7)."""
-LONG_HOLD_M = 0.7
-"""Two grasps further apart than this along the axis hold a long edge, which sags between
-them: each is moved in along the axis by :data:`LONG_HOLD_SHARE` of their distance."""
-LONG_HOLD_SHARE = 0.12
-"""How far in along the axis (a share of the grasps' distance apart) each of two grasps on a
-long edge goes (a departure from §3.8's corners). The simulated cloth stretches under its
-own weight, and a large towel's 1.3 m edge held at its corners hung onto the table between
-the hands and was dragged only part of the way: the edge's middle was laid 14 cm past the
-axis instead of 29 (seed 95, the fold across the shorter sides), and the second fold, across
-the strip, took as little, IoU 0.93 and 0.69 after each. Held 12 % of the way in, the hands
-1.0 m apart, the edge was laid whole: IoU 0.96 and 0.88. At 20 % (0.8 m apart) the middle
-landed whole but the ends beyond the hands did not follow (0.96, 0.75); at 16 %, 0.97 and
-0.78. The towels of seeds 60-95 (every fifth) held so: 7 of 8 done at IoU 0.8 or more (seed
-85, 0.791, scored the same without it); the pants of seeds 62-72, whose leg is held at its
-waist and hem along a 1 m seam, 0.83, 0.94 and 0.91."""
 ORIENTATIONS = 5
 """Yaws of the tool offered per grasp point (§3.9)."""
 TILTS_RAD = (0.0, math.radians(40.0), math.radians(-40.0))
@@ -235,8 +220,7 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     of the orientations kept for the whole fold, those whose wrist turns along the carry from
     one of :data:`TILTS_RAD` to another (:data:`TURNS_RAD`), for a fold that plans at none
     of the first. ``misses``: how many times a gripper has closed on nothing at this fold;
-    each moves every grasp :data:`MISS_INSET_M` further into the cloth. Two grasps further
-    apart than :data:`LONG_HOLD_M` go in along the axis (:data:`LONG_HOLD_SHARE`).
+    each moves every grasp :data:`MISS_INSET_M` further into the cloth.
     """
     if len(surface_z) != len(fold.grasps):
         raise InvalidInput(f"{len(surface_z)} heights for {len(fold.grasps)} grasp points")
@@ -252,9 +236,6 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
     # other hand (the tool's x axis along the line between the grasps): the fingers close
     # across it, and the hands' width, 30 cm at the cell's scale, lies along the fold.
     side_by_side = len(grasps) == 2 and close_grasps(fold)
-    span = (abs(float(np.dot(grasps[1] - grasps[0], direction))) if len(grasps) == 2
-            else 0.0)
-    along_in = LONG_HOLD_SHARE * span if span > LONG_HOLD_M else 0.0
     out = []
     for k, (arm, g, z) in enumerate(zip(names, grasps, surface_z, strict=True)):
         height = float(max(z, 0.0)) if np.isfinite(z) and z <= MAX_SURFACE_M else 0.0
@@ -264,9 +245,6 @@ def arm_folds(fold: Fold, surface_z: Sequence[float], *, thickness_m: float = 0.
         # Never past the axis: a grasp nearer it than that stays short of it.
         inset = min(inset + misses * MISS_INSET_M, 0.5 * abs(offset))
         xy = g + inset * towards_axis
-        if along_in:
-            along = float(np.dot(xy - (grasps[0] + grasps[1]) / 2.0, direction))
-            xy = xy - math.copysign(along_in, along) * direction
         if misses:
             # ...and off the outline's other edge at a corner: along the axis, towards the
             # middle of where it crosses the garment.

@@ -15,8 +15,6 @@ from domain.planning.fold_motion import (
     GRASP_HEIGHT_M,
     GRASP_INSET_M,
     LAYER_DROP_M,
-    LONG_HOLD_M,
-    LONG_HOLD_SHARE,
     MISS_INSET_M,
     OPEN_EDGE_INSET_M,
     ORIENTATIONS,
@@ -166,24 +164,6 @@ def test_after_a_miss_a_corner_is_grasped_further_in_off_both_its_edges() -> Non
     # Never past the axis, nor past the axis's middle.
     deep = arm_folds(FOLD, [0.0, 0.0], misses=50)
     assert all(p.grasp[0] > 0.0 and p.grasp[1] == pytest.approx(0.0) for p in deep)
-
-
-def test_the_hands_on_a_long_edge_hold_it_in_from_its_ends() -> None:
-    # A large towel's 1.3 m edge, 30 cm from the axis along x = 0: each hand goes in along
-    # the axis by LONG_HOLD_SHARE of the 1.3 m, so the cloth between them sags less.
-    long_edge = Fold("in half across", (np.array([0.3, -0.65]), np.array([0.3, 0.65])),
-                     np.array([0.0, -0.65]), np.array([0.0, 0.65]))
-    held = sorted(tuple(np.round(p.grasp[:2], 6)) for p in arm_folds(long_edge, [0.0, 0.0]))
-    y = round(0.65 - LONG_HOLD_SHARE * 1.3, 6)
-    assert held == [(0.3 - GRASP_INSET_M, -y), (0.3 - GRASP_INSET_M, y)]
-    # ...and each lays its point down at the point's mirror image across the axis.
-    for part in arm_folds(long_edge, [0.0, 0.0]):
-        assert part.path[-1][:2] == pytest.approx([-part.grasp[0], part.grasp[1]])
-    # An edge up to LONG_HOLD_M long is held at its corners (FOLD's is 0.4 m).
-    short = Fold("in half", (np.array([0.3, -LONG_HOLD_M / 2]), np.array([0.3, LONG_HOLD_M / 2])),
-                 np.array([0.0, -0.35]), np.array([0.0, 0.35]))
-    corners = sorted(round(float(p.grasp[1]), 6) for p in arm_folds(short, [0.0, 0.0]))
-    assert corners == [-LONG_HOLD_M / 2, LONG_HOLD_M / 2]
 
 
 def test_two_grasps_close_together_are_one_arm_at_their_middle() -> None:
