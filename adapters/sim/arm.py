@@ -144,10 +144,14 @@ class SimArm(Arm):
     def settle_on(self, goal: npt.ArrayLike, tolerance_rad: float) -> None:
         """Step the world, the arm held at ``goal`` (its last commanded joints, radians),
         until it lies within ``tolerance_rad`` of it, for at most ``MAX_SETTLE_STEPS``: a
-        motion counts as arrived within the looser tracking tolerance."""
+        motion counts as arrived within the looser tracking tolerance. A stop holds the arm
+        where it finds it, as in :meth:`execute`."""
         cid, body = self.world.cid, self.body
         target = np.asarray(goal, dtype=np.float64)
         for _ in range(MAX_SETTLE_STEPS):
+            if self._stop.is_set():
+                self._hold(cid, body)
+                return
             if np.max(np.abs(self._joints(cid, body) - target)) <= tolerance_rad:
                 return
             self.world.step()
